@@ -17,14 +17,9 @@ from pathlib import Path
 
 from ashita.backends.embedding import make_encoder
 from ashita.errors import AshitaError
-from ashita.hierarchy.wordbank import (
-    JUNK_LABELS,
-    STRUCTURAL_LABELS,
-    coverage,
-    load_label_counts,
-    load_wordbank,
-    match_key,
-)
+from ashita.eval.hm3d_vocab import JUNK_LABELS, STRUCTURAL_LABELS, coverage, load_label_counts
+from ashita.hierarchy.wordbank import load_wordbank
+from ashita.text.vocab import match_key
 
 _REPO = Path(__file__).resolve().parents[1]
 _DEFAULT_LABELS_CANDIDATES = (

@@ -11,16 +11,18 @@ import pytest
 
 from ashita.backends.embedding import DEFAULT_ENCODER, make_encoder, normalise_rows
 from ashita.errors import FormatError
-from ashita.hierarchy import wordbank as wb
-from ashita.hierarchy.wordbank import (
+from ashita.eval.hm3d_vocab import (
     HM3D_SYNONYMS,
     JUNK_LABELS,
     STRUCTURAL_LABELS,
+    coverage,
+    load_label_counts,
+)
+from ashita.hierarchy import wordbank as wb
+from ashita.hierarchy.wordbank import (
     WordBank,
     WordBankConfig,
     cache_path,
-    coverage,
-    load_label_counts,
     load_wordbank,
     match_key,
     parse_wordbank,

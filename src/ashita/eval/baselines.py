@@ -39,9 +39,10 @@ from ashita.backends.llm import LLM
 from ashita.backends.llm import questions as ask_llm
 from ashita.data import Grounding, Item, PrimitiveSet, Subtask, Task, TaskHierarchy
 from ashita.eval.cases import BenchmarkCase, grounding_query, task_texts
-from ashita.hierarchy.refine import STRUCTURE_WORDS, complete_items, initial_hierarchy
+from ashita.hierarchy.refine import complete_items, initial_hierarchy
 from ashita.hierarchy.wordbank import WordBank
 from ashita.pipeline import Mode
+from ashita.text.vocab import STRUCTURE_WORDS
 
 
 @dataclass(frozen=True)

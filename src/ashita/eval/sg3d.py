@@ -49,6 +49,7 @@ from ashita.eval.world import (
     gt_primitives,
     has_twin_in_other_room,
 )
+from ashita.text.vocab import normalise_name as normalise_label
 
 SCENEVERSE_DATASETS = ("ScanNet", "3RScan", "MultiScan", "ARKitScenes", "HM3D")
 
@@ -57,10 +58,6 @@ def scan_key(scan_id: str) -> str:
     """The scan's own id: 'HM3D_00006-HkseAnWCgqk' -> '00006-HkseAnWCgqk' (other ids unchanged)."""
     prefix, sep, rest = scan_id.partition("_")
     return rest if sep and prefix in SCENEVERSE_DATASETS and rest else scan_id
-
-
-def normalise_label(label: str) -> str:
-    return " ".join(str(label).replace("_", " ").lower().split())
 
 
 def read_sg3d_tasks(path: str | os.PathLike) -> list[dict[str, Any]]:

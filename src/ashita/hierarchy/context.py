@@ -37,6 +37,7 @@ from ashita.data import PrimitiveSet
 from ashita.hierarchy.bottom_up import BottomUp
 from ashita.hierarchy.entities import EntityIndex
 from ashita.hierarchy.top_down import Node
+from ashita.text.vocab import normalise_name as name_key
 
 
 @dataclass(frozen=True)
@@ -124,10 +125,6 @@ class Instance:
     rows: tuple[int, ...]
     position: np.ndarray
     similarity: float
-
-
-def name_key(name: str) -> str:
-    return " ".join(name.lower().replace("_", " ").split())
 
 
 def candidate_rows(

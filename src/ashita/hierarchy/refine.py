@@ -15,11 +15,7 @@ from ashita.backends.llm import LLM
 from ashita.backends.llm import questions as ask_llm
 from ashita.data import Item, PrimitiveSet, Subtask, Task, TaskHierarchy
 from ashita.hierarchy.wordbank import WordBank
-
-# Word-bank names that describe the building, not an object a task uses.
-STRUCTURE_WORDS = frozenset(
-    {"wall", "floor", "ceiling", "door", "window", "doorway", "stairs", "beam", "pillar"}
-)
+from ashita.text.vocab import STRUCTURE_WORDS
 
 
 @dataclass(frozen=True)

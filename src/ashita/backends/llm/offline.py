@@ -27,7 +27,6 @@ Per question:
 from __future__ import annotations
 
 import json
-import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -37,6 +36,10 @@ from ashita.backends.embedding import DEFAULT_ENCODER, make_encoder
 from ashita.backends.llm.base import Query
 from ashita.backends.llm.knowledge import Knowledge, KnownSubtask, load_knowledge
 from ashita.errors import BackendError
+from ashita.text.vocab import content_words as _content
+from ashita.text.vocab import normalise_words
+from ashita.text.vocab import stem as _stem
+from ashita.text.vocab import stemmed_words as _words
 
 
 def offline_cache_spec(knowledge_digest: str, encoder_spec: str) -> str:
@@ -79,39 +82,7 @@ ACTIVITY_REQUIRED = 0.9
 """Score of an item some subtask of the matched activity requires, for a task-level action."""
 UNRELATED = 0.08
 
-_STOP = frozenset(
-    "a an the and or of for to in on at by with from into onto off out up down over under about "
-    "this that these those it its my your our their his her some any all each every one ones "
-    "get got do does doing done go going please then so just also be is are there here "
-    "quick quickly fast brief short simple little bit".split()
-)
 _QUICK = frozenset("quick quickly fast brief short simple".split())
-
-
-def _stem(word: str) -> str:
-    if len(word) > 4 and word.endswith("ies"):
-        word = word[:-3] + "y"
-    elif len(word) > 4 and word.endswith(("ches", "shes", "sses", "xes")):
-        word = word[:-2]
-    elif len(word) > 3 and word.endswith("s") and not word.endswith("ss"):
-        word = word[:-1]
-    for suffix in ("ing", "ed"):
-        if len(word) > len(suffix) + 3 and word.endswith(suffix):
-            word = word[: -len(suffix)]
-            if len(word) > 3 and word[-1] == word[-2]:
-                word = word[:-1]
-            break
-    if len(word) > 3 and word.endswith("e"):
-        word = word[:-1]
-    return word
-
-
-def _words(text: str) -> list[str]:
-    return [_stem(w) for w in re.findall(r"[a-z]+", text.lower().replace("_", " "))]
-
-
-def _content(text: str) -> frozenset[str]:
-    return frozenset(w for w in _words(text) if w not in _STOP and len(w) > 1)
 
 
 def _readable(name: str) -> str:
@@ -204,7 +175,7 @@ class OfflineReasoner:
     def resolve_item(self, name: str) -> str | None:
         """The known item a name denotes: exact name or synonym, head noun, or close embedding."""
         self._build()
-        key = " ".join(re.findall(r"[a-z0-9]+", name.lower().replace("_", " ")))
+        key = normalise_words(name)
         if key in self._names:
             return self._names[key]
         words = key.split()
