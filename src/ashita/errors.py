@@ -11,3 +11,7 @@ class FormatError(AshitaError):
 
 class BackendError(AshitaError):
     """A model backend (encoder, LLM) failed or is not installed."""
+
+
+class ConfigError(AshitaError):
+    """A setting (command-line option, config-file value, config dataclass field) is out of range."""

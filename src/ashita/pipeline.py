@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from ashita import checks
 from ashita.backends.embedding import TextEncoder
 from ashita.backends.llm import LLM
 from ashita.data import PrimitiveSet, TaskHierarchy
@@ -42,6 +43,10 @@ class Mode(str, Enum):
     """Tasks and subtasks given: items come from the LLM, only items are refined."""
 
 
+#: Most alternating rounds accepted (the loop stops at a fixed point long before).
+MAX_ITERATIONS = 1000
+
+
 @dataclass(frozen=True)
 class PipelineConfig:
     """Settings of the alternating loop."""
@@ -56,6 +61,9 @@ class PipelineConfig:
     """Use groundings as spatial priors in the next round; False is the paper's ablation."""
     refinement: bool = True
     """Refine the hierarchy with the word bank and the LLM; False is the paper's ablation."""
+
+    def __post_init__(self) -> None:
+        checks.integer("iterations", self.iterations, 1, MAX_ITERATIONS)
 
     def to_json(self) -> dict[str, Any]:
         return _jsonable(asdict(self))

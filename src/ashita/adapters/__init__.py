@@ -149,6 +149,13 @@ def stack_features(
             f"{source}: {len(missing)} of {len(vectors)} objects have no semantic feature "
             f"({', '.join(missing[:3])}{more}); use --embed-labels to embed their labels instead"
         )
+    for k, vec in enumerate(vectors):
+        kind = np.asarray(vec).dtype.kind
+        if kind not in "biuf":  # a string ("0.1 0.2 ..."), bytes, objects, complex numbers
+            raise FormatError(
+                f"{source}: the feature of {names[k]} is not numeric (dtype {np.asarray(vec).dtype}); "
+                "features must be arrays of numbers"
+            )
     flat = [np.asarray(vec, dtype=np.float64).reshape(-1) for vec in vectors]
     dims = np.array([vec.shape[0] for vec in flat])
     if np.any(dims != dims[0]):

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from ashita.adapters import ImportedMap, aabb_of_points, default_scene_name
+from ashita.data.io import check_regular_file, read_bytes_capped
 from ashita.errors import FormatError
 
 CONCEPTGRAPHS_ENCODER_HINT = (
@@ -119,23 +120,50 @@ class SafeUnpickler(pickle.Unpickler):
         raise pickle.UnpicklingError("persistent ids (torch.save files) are not supported")
 
 
-def load_pickle_safely(path: str | os.PathLike) -> Any:
+#: Largest ConceptGraphs map read, compressed and decompressed (a gzip bomb stops here).
+MAX_MAP_BYTES = 4 * 1024**3
+_CHUNK = 1 << 20
+
+
+def _gunzip_capped(path: Path, limit: int) -> bytes:
+    """Decompress a gzip file in chunks, stopping with a FormatError past `limit` bytes."""
+    out = io.BytesIO()
+    try:
+        with gzip.open(path, "rb") as stream:
+            while chunk := stream.read(_CHUNK):
+                if out.tell() == 0 and chunk[:1] != b"\x80":
+                    raise FormatError(
+                        f"{path}: not a ConceptGraphs map (the gzip data is not a pickle)"
+                    )
+                out.write(chunk)
+                if out.tell() > limit:
+                    raise FormatError(
+                        f"{path}: decompresses to more than {limit} bytes (the limit for a map)"
+                    )
+    except (OSError, EOFError, zlib.error) as exc:
+        raise FormatError(f"{path}: corrupt gzip data ({exc})") from None
+    return out.getvalue()
+
+
+def load_pickle_safely(path: str | os.PathLike, limit: int = MAX_MAP_BYTES) -> Any:
     """Unpickle a (gzipped) pickle with `SafeUnpickler`; errors name the file."""
     path = Path(path)
-    if not path.is_file():
-        raise FormatError(f"{path}: file not found")
-    raw = path.read_bytes()
-    if raw[:2] == b"\x1f\x8b":
-        try:
-            raw = gzip.decompress(raw)
-        except (OSError, EOFError, zlib.error) as exc:
-            raise FormatError(f"{path}: corrupt gzip data ({exc})") from None
+    check_regular_file(path, "map file")
+    with open(path, "rb") as handle:
+        magic = handle.read(2)
+    if magic == b"\x1f\x8b":
+        raw = _gunzip_capped(path, limit)
+    else:
+        raw = read_bytes_capped(path, limit, "map file")
     if not raw[:1] == b"\x80":
         raise FormatError(f"{path}: not a ConceptGraphs map (expected a gzipped pickle)")
     try:
         return SafeUnpickler(io.BytesIO(raw)).load()
+    except RecursionError:
+        raise FormatError(f"{path}: cannot unpickle (nested too deeply)") from None
     except Exception as exc:  # any failure inside pickle is a malformed file to the user
-        raise FormatError(f"{path}: cannot unpickle ({type(exc).__name__}: {exc})") from None
+        reason = " ".join(str(exc).split())[:200]
+        raise FormatError(f"{path}: cannot unpickle ({type(exc).__name__}: {reason})") from None
 
 
 def _as_array(value: Any) -> np.ndarray | None:

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ashita.adapters import ImportedMap, default_scene_name
+from ashita.data.io import set_output_mode
 from ashita.data.primitives import PrimitiveSet
 from ashita.data.scene_graph import Layer, SceneGraph
 from ashita.errors import BackendError, FormatError
@@ -123,6 +124,7 @@ def save_dsg(graph: SceneGraph, primitives: PrimitiveSet | None, path: str | os.
         dsg_graph.save(tmp, include_mesh=False)
         if os.path.getsize(tmp) == 0:
             raise FormatError(f"{path}: spark_dsg wrote an empty file")
+        set_output_mode(tmp)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

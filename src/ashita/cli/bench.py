@@ -10,8 +10,13 @@ from pathlib import Path
 
 from ashita.backends.embedding import DEFAULT_ENCODER
 from ashita.data.io import atomic_write_json
+from ashita.data.outputs import MANIFEST, write_manifest
 from ashita.errors import AshitaError
 from ashita.pipeline import Mode
+from ashita.text_safety import say
+
+#: The report files of one bench run.
+REPORT_FILES = ("results.md", "results.json", "results.png")
 
 _MODES = {"grounding": Mode.GROUNDING, "task-analysis": Mode.TASK_ANALYSIS}
 
@@ -98,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.list_methods:
         for method in METHODS.values():
-            print(f"{method.name:20s} {method.description}")
+            say(f"{method.name:20s} {method.description}")
         return 0
     if args.workers < 1:
         raise AshitaError(f"--workers must be at least 1, got {args.workers}")
@@ -107,6 +112,8 @@ def run(args: argparse.Namespace) -> int:
     out: Path = args.out
     if out.exists() and not out.is_dir():
         raise AshitaError(f"{out}: exists and is not a directory")
+    # the cache stays (resume state); the report is a new set: its manifest goes first, comes last
+    (out / MANIFEST).unlink(missing_ok=True)
     start = time.perf_counter()
     cases = build_suite(quick=args.quick, encoder_spec=args.encoder, seed=args.seed)
     write_suite(cases, out / "cases")
@@ -154,21 +161,29 @@ def run(args: argparse.Namespace) -> int:
         },
     )
     if not args.quiet:
-        print(markdown(report))
-        print(
+        say(markdown(report))
+        say(
             f"wrote {out}/results.md, results.json, results.png ({time.perf_counter() - start:.1f} s)"
         )
-    crashed = [e for e in report.errors if e["crashed"]]
-    failed = len(report.errors) - len(crashed)
-    if failed and not args.quiet:
-        print(f"{failed} cell(s) failed; see {out}/results.json 'errors'", file=sys.stderr)
-    if crashed:
-        first = crashed[0]
-        print(
-            f"ashita: error: {len(crashed)} cell(s) crashed (a bug, not cached), first: "
-            f"{first['method']} on {first['case']} ({first['mode']}): {first['error']}; "
-            f"tracebacks in {out}/results.json",
-            file=sys.stderr,
-        )
-        return 1
-    return 0
+    # last: the report files above are one set (the cell cache is resume state, not listed)
+    write_manifest(out, {"command": "bench"}, [*REPORT_FILES, "config.json", "cases"])
+    return failure_exit(report.errors, out)
+
+
+def failure_exit(errors: list[dict], out: Path) -> int:
+    """0 when every cell ran; else 1, naming the failed cells (a few) and why on stderr."""
+    if not errors:
+        return 0
+    crashed = [e for e in errors if e["crashed"]]
+    shown = "; ".join(
+        f"{e['method']} on {e['case']} ({e['mode']}): {' '.join(str(e['error']).split())[:160]}"
+        for e in (crashed or errors)[:3]
+    )
+    more = f" and {len(errors) - 3} more" if len(errors) > 3 else ""
+    kind = f"{len(crashed)} crashed (a bug, not cached), " if crashed else ""
+    say(
+        f"ashita: error: {len(errors)} cell(s) failed ({kind}see {out}/results.json 'errors'): "
+        f"{shown}{more}",
+        file=sys.stderr,
+    )
+    return 1

@@ -11,14 +11,14 @@ from typing import Any
 
 from ashita.backends.embedding import TextEncoder, check_encoder_match, make_encoder
 from ashita.backends.llm import LLM, make_llm
-from ashita.data import PrimitiveSet, TaskHierarchy, save_scene_graph
+from ashita.data import PrimitiveSet, TaskHierarchy, outputs, save_scene, save_scene_graph
 from ashita.data.io import atomic_write_json
-from ashita.errors import AshitaError
 from ashita.hierarchy.bottom_up import BottomUpConfig, Solver
 from ashita.hierarchy.refine import RefineConfig
 from ashita.hierarchy.scene_update import GroundingStrategy, SceneUpdateConfig
 from ashita.ib.hib import HIBConfig
 from ashita.pipeline import PipelineConfig, PipelineResult
+from ashita.text_safety import say, terminal_safe
 
 OUTPUT_FILES = (
     "hierarchy.json",
@@ -158,10 +158,13 @@ def resolve_llm(args: argparse.Namespace, encoder_spec: str) -> LLM:
     )
 
 
+#: Everything an output folder of run/ground/demo may hold (an earlier set is replaced whole).
+KNOWN_OUTPUTS = (*OUTPUT_FILES, "scene_graph.sparkdsg", "scene")
+
+
 def check_out_dir(out_dir: Path) -> None:
     """Refuse an --out that cannot become the output folder, before any work is done."""
-    if out_dir.exists() and not out_dir.is_dir():
-        raise AshitaError(f"{out_dir}: --out exists and is not a folder")
+    outputs.check_out_dir(out_dir, KNOWN_OUTPUTS)
 
 
 def write_outputs(
@@ -169,42 +172,44 @@ def write_outputs(
     result: PipelineResult,
     prims: PrimitiveSet,
     run_info: dict[str, Any],
+    include_scene: bool = False,
 ) -> list[Path]:
-    """Write the run's files (each atomically); returns the paths written."""
+    """Write the run's files as one output set (see `ashita.data.outputs`): they appear in
+    `out_dir` together, replacing an earlier run's set, or not at all. Returns the final paths."""
     from ashita.viz.page import write_page
 
-    check_out_dir(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    written = []
-    atomic_write_json(out_dir / "hierarchy.json", result.hierarchy.to_json(grounded=True))
-    save_scene_graph(result.scene.graph, out_dir / "scene_graph.json")
-    atomic_write_json(
-        out_dir / "iterations.json", {"iterations": [entry.to_json() for entry in result.log]}
-    )
-    atomic_write_json(
-        out_dir / "config.json",
-        {**run_info, "mode": result.mode.value, "pipeline": result.config.to_json()},
-    )
-    write_page(
-        out_dir / "viewer.html",
-        result.scene.graph,
-        result.hierarchy,
-        prims,
-        f"ashita: {prims.name}",
-    )
-    written += [out_dir / name for name in OUTPUT_FILES]
-    if importlib.util.find_spec("spark_dsg") is not None:  # the [sparkdsg] extra
-        from ashita.adapters.spark_dsg import save_dsg
+    names = list(OUTPUT_FILES)
+    with outputs.output_set(out_dir, KNOWN_OUTPUTS, {"command": run_info.get("command")}) as tmp:
+        if include_scene:
+            save_scene(prims, tmp / "scene")
+            names.append("scene")
+        atomic_write_json(tmp / "hierarchy.json", result.hierarchy.to_json(grounded=True))
+        save_scene_graph(result.scene.graph, tmp / "scene_graph.json")
+        atomic_write_json(
+            tmp / "iterations.json", {"iterations": [entry.to_json() for entry in result.log]}
+        )
+        atomic_write_json(
+            tmp / "config.json",
+            {**run_info, "mode": result.mode.value, "pipeline": result.config.to_json()},
+        )
+        write_page(
+            tmp / "viewer.html",
+            result.scene.graph,
+            result.hierarchy,
+            prims,
+            f"ashita: {prims.name}",
+        )
+        if importlib.util.find_spec("spark_dsg") is not None:  # the [sparkdsg] extra
+            from ashita.adapters.spark_dsg import save_dsg
 
-        save_dsg(result.scene.graph, prims, out_dir / "scene_graph.sparkdsg")
-        written.append(out_dir / "scene_graph.sparkdsg")
-    return written
+            save_dsg(result.scene.graph, prims, tmp / "scene_graph.sparkdsg")
+            names.append("scene_graph.sparkdsg")
+    return [out_dir / name for name in names] + [out_dir / outputs.MANIFEST]
 
 
 def print_hierarchy(hierarchy: TaskHierarchy, prims: PrimitiveSet) -> None:
     """The grounded hierarchy as a tree in the terminal."""
     from rich.console import Console
-    from rich.markup import escape
     from rich.tree import Tree
 
     labels = {}
@@ -214,18 +219,25 @@ def print_hierarchy(hierarchy: TaskHierarchy, prims: PrimitiveSet) -> None:
         }
     console = Console(file=sys.stdout, highlight=False, width=None if sys.stdout.isatty() else 160)
     for task in hierarchy.tasks:
-        tree = Tree(f"[bold blue]{escape(task.description)}[/]  {_where(task.grounding)}")
+        tree = Tree(f"[bold blue]{_safe(task.description)}[/]  {_where(task.grounding)}")
         for sub in task.subtasks:
             branch = tree.add(
-                f"[magenta]{escape(sub.description)}[/]  {_where(sub.target, 'target ')}"
+                f"[magenta]{_safe(sub.description)}[/]  {_where(sub.target, 'target ')}"
             )
             for item in sub.items:
                 seen = ""
                 if item.grounding is not None and labels:
                     names = sorted({labels.get(p, "?") for p in item.grounding.primitives})
-                    seen = f" [dim]({escape(', '.join(names))})[/]"
-                branch.add(f"[red]{escape(item.name)}[/]  {_where(item.grounding)}{seen}")
+                    seen = f" [dim]({_safe(', '.join(names))})[/]"
+                branch.add(f"[red]{_safe(item.name)}[/]  {_where(item.grounding)}{seen}")
         console.print(tree)
+
+
+def _safe(text: str) -> str:
+    """Rich markup of a text shown verbatim, control characters (escape sequences) neutralised."""
+    from rich.markup import escape
+
+    return escape(terminal_safe(text, newlines=False))
 
 
 def _where(grounding, prefix: str = "") -> str:
@@ -253,5 +265,5 @@ def finish(
     write_outputs(args.out, result, prims, info)
     if not args.quiet:
         print_hierarchy(result.hierarchy, prims)
-        print(f"wrote {args.out}/hierarchy.json, scene_graph.json, viewer.html")
+        say(f"wrote {args.out}/hierarchy.json, scene_graph.json, viewer.html")
     return 0

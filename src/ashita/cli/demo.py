@@ -15,8 +15,8 @@ from ashita.cli.common import (
     write_outputs,
 )
 from ashita.cli.run import run_task_analysis
-from ashita.data import save_scene
 from ashita.demo import DEMO_TASKS, demo_scene
+from ashita.text_safety import say
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -48,8 +48,7 @@ def run(args: argparse.Namespace) -> int:
     tasks = list(args.task or DEMO_TASKS)
     check_out_dir(args.out)
     prims = demo_scene()
-    scene_dir = args.out / "scene"
-    save_scene(prims, scene_dir)
+    scene_dir = args.out / "scene"  # written with the other outputs, as one set
     encoder = resolve_encoder(args, prims)
     llm = resolve_llm(args, encoder.spec)
     result = run_task_analysis(prims, tasks, encoder, llm, args)
@@ -60,10 +59,10 @@ def run(args: argparse.Namespace) -> int:
         "encoder": encoder.spec,
         "llm": llm.spec,
     }
-    write_outputs(args.out, result, prims, info)
+    write_outputs(args.out, result, prims, info, include_scene=True)
     if not args.quiet:
         print_hierarchy(result.hierarchy, prims)
-        print(
+        say(
             f"demo: {len(prims)} primitives, {len(result.log)} iterations, {time.perf_counter() - start:.1f} s; "
             f"open {args.out / 'viewer.html'} in a browser"
         )

@@ -11,12 +11,15 @@ from typing import Any
 import numpy as np
 
 from ashita.data.io import atomic_write_json, read_json, require
+from ashita.data.schema import check_document
 from ashita.errors import AshitaError, FormatError
 from ashita.ib.hib import HIBConfig, KLDirection, solve_hib, validate_problem
 
 # Keys a problem file may hold; "description" and "labels" are free-form notes, never read.
 PROBLEM_KEYS = {"p_x", "relevance", "chain", "beta", "min_iters", "max_iters", "tol"}
 NOTE_KEYS = {"description", "labels"}
+#: Most matrix entries (relevance and chain together) a problem may have.
+MAX_CELLS = 50_000_000
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -103,8 +106,12 @@ def load_problem(
             settings[key] = int(_number(problem, key, path, integer=True))
     if "tol" in problem:
         settings["tol"] = float(_number(problem, "tol", path))
+    cells = relevance.size + sum(link.size for link in chain)
+    require(cells <= MAX_CELLS, path, f"{cells} matrix entries, more than {MAX_CELLS}")
     try:
         validate_problem(relevance, chain, p_x)
+        # the specific checks above passed: the schema adds the documented ranges
+        check_document(problem, "hib_problem", path)
         config = HIBConfig(**settings)
     except FormatError:
         raise

@@ -9,10 +9,14 @@ from pathlib import Path
 
 from ashita.adapters import ImportConfig, SourceFormat, UpAxis, read_map, to_primitives
 from ashita.data.io import atomic_write_json
-from ashita.data.primitives import save_scene
+from ashita.data.outputs import check_out_dir, output_set
+from ashita.data.primitives import FEATURES_FILE, SCENE_FILE, save_scene
 from ashita.errors import AshitaError
+from ashita.text_safety import say
 
 IMPORT_RECORD = "import.json"
+#: What an imported scene folder holds (an earlier import there is replaced whole).
+SCENE_OUTPUTS = (SCENE_FILE, FEATURES_FILE, IMPORT_RECORD)
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -107,16 +111,16 @@ def config_from_args(args: argparse.Namespace) -> ImportConfig:
 
 def run(args: argparse.Namespace) -> int:
     config = config_from_args(args)
+    check_out_dir(Path(args.out), SCENE_OUTPUTS)
     imported = read_map(config)
     if config.encoder and imported.encoder and config.encoder != imported.encoder:
-        print(
+        say(
             f"ashita: note: the source records encoder '{imported.encoder}'; using --encoder "
             f"'{config.encoder}'",
             file=sys.stderr,
         )
     primitives = to_primitives(imported, config)
     out = Path(args.out)
-    save_scene(primitives, out)
     record = {
         "format": "ashita.import/1",
         "source": imported.source,
@@ -131,8 +135,10 @@ def run(args: argparse.Namespace) -> int:
         if primitives.labels is None
         else sum(lab is not None for lab in primitives.labels),
     }
-    atomic_write_json(out / IMPORT_RECORD, record)
-    print(
+    with output_set(out, SCENE_OUTPUTS, {"command": "import"}) as staging:
+        save_scene(primitives, staging)
+        atomic_write_json(staging / IMPORT_RECORD, record)
+    say(
         f"imported {len(primitives)} primitives ({primitives.dim}-d features, encoder "
         f"{primitives.encoder}) from {imported.source} into {out}"
     )

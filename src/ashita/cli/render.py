@@ -6,7 +6,12 @@ import argparse
 from pathlib import Path
 
 from ashita.data import load_scene
+from ashita.data.outputs import check_out_dir, output_set
 from ashita.errors import AshitaError
+from ashita.text_safety import say
+
+#: What a rendered RGB-D folder holds (an earlier render there is replaced whole).
+RENDER_OUTPUTS = ("rgb", "depth", "instance", "labels.json", "intrinsics.json", "poses.txt")
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -46,15 +51,17 @@ def run(args: argparse.Namespace) -> int:
     from ashita.frontend.render import PoseNoise
     from ashita.frontend.synthetic import SurveyConfig, render_survey
 
-    prims = load_scene(args.scene_dir)
-    if prims.labels is None:
-        raise AshitaError(f"{args.scene_dir}: the scene has no labels to render instances from")
     if not (8 <= args.width <= 640 and 8 <= args.height <= 480):
         raise AshitaError(f"image size {args.width}x{args.height} is outside 8x8 .. 640x480")
     survey = SurveyConfig(
         width=args.width, height=args.height, spacing=args.spacing, spin_frames=args.spin_frames
     )
+    check_out_dir(args.out, RENDER_OUTPUTS)
+    prims = load_scene(args.scene_dir)
+    if prims.labels is None:
+        raise AshitaError(f"{args.scene_dir}: the scene has no labels to render instances from")
     noise = PoseNoise(drift_translation=args.drift) if args.drift > 0 else None
-    sequence = render_survey(prims, args.out, survey=survey, pose_noise=noise)
-    print(f"wrote {len(sequence.true_poses)} frames to {args.out}")
+    with output_set(args.out, RENDER_OUTPUTS, {"command": "render"}) as staging:
+        sequence = render_survey(prims, staging, survey=survey, pose_noise=noise)
+    say(f"wrote {len(sequence.true_poses)} frames to {args.out}")
     return 0

@@ -7,7 +7,9 @@ from pathlib import Path
 
 from ashita.data import PrimitiveSet, TaskHierarchy, load_hierarchy, load_scene, load_scene_graph
 from ashita.data.io import read_json, require
+from ashita.data.outputs import MANIFEST, check_manifest, write_manifest
 from ashita.errors import FormatError
+from ashita.text_safety import say
 
 PAGE_NAME = "viewer.html"
 
@@ -62,6 +64,53 @@ def find_scene_dir(folder: Path) -> Path | None:
     return path
 
 
+#: Seconds allowed for resolving --host (a name server that never answers must not hang us).
+RESOLVE_TIMEOUT_S = 5.0
+
+
+def check_listen_address(host: str, port: int) -> None:
+    """Fail fast, with one line, if the viewer could not listen on host:port: an address that is
+    not one (999.1.1.1), a name that does not resolve within seconds, a port in use or reserved."""
+    import ipaddress
+    import socket
+    import threading
+
+    looks_numeric = all(part.isdigit() for part in host.split(".")) or ":" in host
+    if looks_numeric:
+        try:
+            ipaddress.ip_address(host)
+        except ValueError:
+            raise FormatError(f"--host {host}: not an IP address") from None
+    answer: list = []
+
+    def resolve() -> None:
+        try:
+            answer.append(
+                socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+            )
+        except (OSError, UnicodeError) as exc:
+            answer.append(exc)
+
+    # a daemon thread: one stuck in a resolver that never answers does not keep the process alive
+    worker = threading.Thread(target=resolve, daemon=True)
+    worker.start()
+    worker.join(RESOLVE_TIMEOUT_S)
+    if not answer:
+        raise FormatError(f"--host {host}: no answer resolving it in {RESOLVE_TIMEOUT_S:g} s")
+    if isinstance(answer[0], BaseException):
+        raise FormatError(f"--host {host}: cannot resolve it ({answer[0]})")
+    infos = answer[0]
+    family, kind, proto, _, address = infos[0]
+    with socket.socket(family, kind, proto) as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            probe.bind(address)
+        except OSError as exc:
+            raise FormatError(
+                f"--host {host} --port {port}: cannot listen there ({exc.strerror or exc})"
+            ) from None
+
+
 def run(args: argparse.Namespace) -> int:
     from ashita.viz.page import write_page
 
@@ -70,6 +119,9 @@ def run(args: argparse.Namespace) -> int:
         raise FormatError(f"{folder}: output folder not found")
     if not 0 <= args.port <= 65535:
         raise FormatError(f"--port {args.port}: not a port number (0-65535)")
+    if args.serve:
+        check_listen_address(args.host, args.port)
+    check_manifest(folder, ["scene_graph.json", "hierarchy.json", "config.json"])
     graph = load_scene_graph(folder / "scene_graph.json")
     hierarchy: TaskHierarchy | None = None
     if (folder / "hierarchy.json").is_file():
@@ -79,7 +131,9 @@ def run(args: argparse.Namespace) -> int:
     title = f"ashita · {graph.scene}"
     page = folder / PAGE_NAME
     write_page(page, graph, hierarchy, primitives, title)
-    print(page, flush=True)
+    if (folder / MANIFEST).is_file():  # the page was rebuilt: the set's manifest follows it
+        write_manifest(folder, {"command": "view"})
+    say(page, flush=True)
     if args.serve:
         from ashita.viz.serve import serve
 

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from ashita.data.io import as_vector3, atomic_write_json, read_json, require
+from ashita.data.schema import check_document
 from ashita.errors import FormatError
 
 HIERARCHY_FORMAT = "ashita.hierarchy/1"
@@ -291,6 +292,8 @@ class TaskHierarchy:
                     grounding=Grounding.from_json(t.get("grounding"), path),
                 )
             )
+        # the structure is known good: the schema adds ranges, blank names, roles, absence records
+        check_document(obj, "hierarchy", path)
         try:
             return cls(tasks=tuple(tasks))
         except FormatError as exc:
@@ -322,9 +325,9 @@ def _require_keys(obj: dict, keys: Sequence[str], path: str | os.PathLike, where
     for key in keys:
         require(key in obj, path, f"{where} lacks '{key}'")
         require(
-            isinstance(obj[key], str) and obj[key] != "",
+            isinstance(obj[key], str) and obj[key].strip() != "",
             path,
-            f"{where}.{key} must be a non-empty string",
+            f"{where}.{key} must be a non-empty string (not blank)",
         )
 
 

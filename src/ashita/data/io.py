@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import errno
 import json
 import os
+import stat
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -21,14 +23,19 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     try:
         with os.fdopen(fd, "wb") as handle:
             handle.write(data)
-        # mkstemp creates 0600 files; outputs get the usual umask-derived mode instead.
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
+        set_output_mode(tmp)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def set_output_mode(path: str | os.PathLike, folder: bool = False) -> None:
+    """Give a file made by mkstemp (0600) or a folder made by mkdtemp (0700) the mode that the
+    umask gives ordinary outputs."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(path, (0o777 if folder else 0o666) & ~umask)
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
@@ -47,15 +54,105 @@ def atomic_save_npy(path: str | os.PathLike, array: np.ndarray) -> None:
     atomic_write_bytes(path, buffer.getvalue())
 
 
-def read_json(path: str | os.PathLike) -> Any:
-    """Read a JSON file; a missing or malformed file is a FormatError naming it."""
+#: Largest JSON file read (a scene of a million primitives is ~150 MB).
+MAX_JSON_BYTES = 512 * 1024 * 1024
+#: Deepest nesting of arrays and objects accepted in a JSON file (ashita's formats need < 12).
+MAX_JSON_DEPTH = 64
+
+
+def describe_unusable(path: str | os.PathLike, what: str = "file") -> str | None:
+    """Why `path` cannot be read as a regular file (None when it can): missing, a folder, a
+    device or FIFO, a broken symlink, a symlink loop."""
     path = Path(path)
-    if not path.is_file():
-        raise FormatError(f"{path}: file not found")
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise FormatError(f"{path}: not valid JSON ({exc})") from None
+        info = path.stat()
+    except RuntimeError:  # pragma: no cover - Python < 3.13 on some loops
+        return f"{path}: symlink loop"
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            return f"{path}: symlink loop"
+        if path.is_symlink():
+            return f"{path}: symlink to a missing {what} ({os.readlink(path)})"
+        if exc.errno in (errno.ENOENT, errno.ENOTDIR):
+            return f"{path}: {what} not found"
+        return f"{path}: {exc.strerror or exc}"
+    if stat.S_ISDIR(info.st_mode):
+        return f"{path}: is a folder, expected a {what}"
+    if not stat.S_ISREG(info.st_mode):
+        kind = (
+            "device"
+            if stat.S_ISCHR(info.st_mode) or stat.S_ISBLK(info.st_mode)
+            else "FIFO or socket"
+        )
+        return f"{path}: is a {kind}, not a {what}"
+    return None
+
+
+def check_regular_file(path: str | os.PathLike, what: str = "file") -> None:
+    """Raise a FormatError unless `path` is a regular file (or a symlink to one)."""
+    problem = describe_unusable(path, what)
+    if problem is not None:
+        raise FormatError(problem)
+
+
+def read_bytes_capped(path: str | os.PathLike, limit: int, what: str = "file") -> bytes:
+    """The bytes of a regular file of at most `limit` bytes; anything else is a FormatError."""
+    check_regular_file(path, what)
+    size = os.path.getsize(path)
+    if size > limit:
+        raise FormatError(f"{path}: {size} bytes, more than the {limit} bytes a {what} may have")
+    with open(path, "rb") as handle:
+        data = handle.read(limit + 1)
+    if len(data) > limit:  # grew while being read
+        raise FormatError(f"{path}: more than the {limit} bytes a {what} may have")
+    return data
+
+
+def _refuse_constant(name: str) -> float:
+    raise ValueError(f"{name} is not a JSON number")
+
+
+def parse_json(text: str | bytes, path: str | os.PathLike) -> Any:
+    """Parse strict JSON (no NaN/Infinity) of bounded depth; errors are FormatErrors naming `path`."""
+    try:
+        obj = json.loads(text, parse_constant=_refuse_constant)
+    except RecursionError:
+        raise FormatError(f"{path}: JSON nested too deeply") from None
+    except (ValueError, UnicodeDecodeError) as exc:  # JSONDecodeError, huge ints, NaN
+        reason = " ".join(str(exc).split())[:200]
+        raise FormatError(f"{path}: not valid JSON ({reason})") from None
+    depth = json_depth(obj)
+    if depth > MAX_JSON_DEPTH:
+        raise FormatError(f"{path}: JSON nested {depth} levels deep (at most {MAX_JSON_DEPTH})")
+    return obj
+
+
+def json_depth(obj: Any) -> int:
+    """Nesting depth of arrays and objects (0 for a scalar), without recursion."""
+    deepest = 0
+    stack = [(obj, 1)]
+    while stack:
+        value, depth = stack.pop()
+        if isinstance(value, dict):
+            children = value.values()
+        elif isinstance(value, list):
+            children = value
+        else:
+            continue
+        deepest = max(deepest, depth)
+        if depth <= MAX_JSON_DEPTH:
+            stack.extend((child, depth + 1) for child in children)
+    return deepest
+
+
+def read_json(path: str | os.PathLike, limit: int = MAX_JSON_BYTES) -> Any:
+    """Read a JSON file; a missing, oversized, malformed or too deep file is a FormatError naming it."""
+    data = read_bytes_capped(path, limit, "file")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise FormatError(f"{path}: not valid JSON (not UTF-8: {exc.reason})") from None
+    return parse_json(text, path)
 
 
 def require(condition: bool, path: str | os.PathLike, message: str) -> None:

@@ -9,7 +9,14 @@ from typing import Any
 
 import numpy as np
 
-from ashita.data.io import atomic_save_npy, atomic_write_json, read_json, require
+from ashita.data.io import (
+    atomic_save_npy,
+    atomic_write_json,
+    describe_unusable,
+    read_json,
+    require,
+)
+from ashita.data.schema import check_document
 from ashita.errors import FormatError
 
 SCENE_FORMAT = "ashita.scene/1"
@@ -108,7 +115,7 @@ def validate_primitives(prims: PrimitiveSet, path: str | os.PathLike) -> None:
     require(
         not bad.any(), path, f"NaN or infinite feature in rows {np.flatnonzero(bad)[:5].tolist()}"
     )
-    zero = np.linalg.norm(prims.features, axis=1) == 0
+    zero = np.linalg.norm(prims.features.astype(np.float64), axis=1) == 0
     require(not zero.any(), path, f"all-zero feature in rows {np.flatnonzero(zero)[:5].tolist()}")
     require(
         isinstance(prims.encoder, str) and prims.encoder != "",
@@ -124,11 +131,91 @@ def _duplicates(ids: np.ndarray) -> list[int]:
     return values[counts > 1][:5].tolist()
 
 
-def load_scene(scene_dir: str | os.PathLike) -> PrimitiveSet:
-    """Load and validate an `ashita.scene/1` directory."""
+#: Largest features file read (10 million primitives x 256 float32 dimensions).
+MAX_FEATURES_BYTES = 16 * 1024**3
+#: Environment variable that lets a scene's `features` name a file outside the scene folder.
+ALLOW_OUTSIDE_ENV = "ASHITA_ALLOW_OUTSIDE_SCENE"
+
+
+def scene_file_path(scene_dir: Path, name: Any, path: Path, allow_outside: bool = False) -> Path:
+    """The file a scene names, confined to the scene folder: no absolute paths, no `..`, no
+    symlink that resolves outside it (unless `allow_outside`)."""
+    require(isinstance(name, str) and name.strip() != "", path, "'features' must be a file name")
+    relative = Path(name)
+    if not allow_outside:
+        require(
+            not relative.is_absolute() and not name.startswith(("/", "\\")),
+            path,
+            f"'features' is an absolute path ({name!r}); it must be relative to the scene folder",
+        )
+        require(
+            ".." not in relative.parts and "\x00" not in name,
+            path,
+            f"'features' ({name!r}) may not leave the scene folder",
+        )
+    target = scene_dir / relative
+    problem = describe_unusable(target, "features file")
+    if problem is not None:
+        raise FormatError(problem)
+    if not allow_outside:
+        root = scene_dir.resolve()
+        resolved = target.resolve()
+        require(
+            resolved == root or root in resolved.parents,
+            path,
+            f"'features' ({name!r}) resolves to {resolved}, outside the scene folder (a symlink "
+            f"leaving it); set {ALLOW_OUTSIDE_ENV}=1 to allow",
+        )
+    return target
+
+
+def read_features(features_path: Path, n: int) -> np.ndarray:
+    """The (n, D) float32 array of a .npy file, checked before it is read into memory."""
+    size = features_path.stat().st_size
+    require(size > 0, features_path, "features file is empty (0 bytes)")
+    require(
+        size <= MAX_FEATURES_BYTES,
+        features_path,
+        f"{size} bytes, more than the {MAX_FEATURES_BYTES} a features file may have",
+    )
+    try:
+        # a memory map reads only the header: shape and dtype are checked against the file size
+        # before any data is read, so a header claiming 10^12 rows allocates nothing
+        mapped = np.load(features_path, mmap_mode="r", allow_pickle=False)
+    except (ValueError, OSError, EOFError, TypeError) as exc:
+        reason = " ".join(str(exc).split())[:200]
+        raise FormatError(f"{features_path}: not a readable .npy array ({reason})") from None
+    require(
+        isinstance(mapped, np.ndarray) and mapped.ndim == 2,
+        features_path,
+        f"features must be 2-D (N x D), got shape {getattr(mapped, 'shape', '?')}",
+    )
+    require(
+        mapped.shape[0] == n,
+        features_path,
+        f"has {mapped.shape[0]} rows but scene.json lists {n} primitives",
+    )
+    require(mapped.dtype == np.float32, features_path, f"dtype is {mapped.dtype}, expected float32")
+    require(
+        1 <= mapped.shape[1] <= 100_000,
+        features_path,
+        f"feature dimension {mapped.shape[1]} is outside 1..100000",
+    )
+    return np.array(mapped, dtype=np.float32)
+
+
+def load_scene(scene_dir: str | os.PathLike, allow_outside: bool | None = None) -> PrimitiveSet:
+    """Load and validate an `ashita.scene/1` directory.
+
+    The features file must lie inside the scene folder unless `allow_outside` (default: the
+    environment variable ASHITA_ALLOW_OUTSIDE_SCENE=1).
+    """
+    if allow_outside is None:
+        allow_outside = os.environ.get(ALLOW_OUTSIDE_ENV, "") == "1"
     scene_dir = Path(scene_dir)
     if not scene_dir.is_dir():
-        raise FormatError(f"{scene_dir}: scene directory not found")
+        problem = describe_unusable(scene_dir, "scene directory")
+        raise FormatError(problem or f"{scene_dir}: is a file, expected a scene directory")
     path = scene_dir / SCENE_FILE
     obj = read_json(path)
     require(isinstance(obj, dict), path, "scene must be a JSON object")
@@ -138,49 +225,17 @@ def load_scene(scene_dir: str | os.PathLike) -> PrimitiveSet:
         path,
         f"format is '{obj['format']}', expected '{SCENE_FORMAT}'",
     )
-    for key in ("name", "encoder", "primitives", "features"):
-        require(key in obj, path, f"missing '{key}'")
-    require(isinstance(obj["primitives"], list), path, "'primitives' must be a list")
+    check_document(obj, "scene", path)
     ids, centers, extents, labels = [], [], [], []
     for k, p in enumerate(obj["primitives"]):
-        require(isinstance(p, dict), path, f"primitives[{k}] must be an object")
-        for key in ("id", "center", "extent"):
-            require(key in p, path, f"primitives[{k}] lacks '{key}'")
-        require(
-            isinstance(p["id"], int) and not isinstance(p["id"], bool),
-            path,
-            f"primitives[{k}].id must be an integer",
-        )
         ids.append(p["id"])
         centers.append(_vec3(p["center"], path, f"primitives[{k}].center"))
         extents.append(_vec3(p["extent"], path, f"primitives[{k}].extent"))
-        label = p.get("label")
-        require(
-            label is None or isinstance(label, str),
-            path,
-            f"primitives[{k}].label must be a string or null",
-        )
-        labels.append(label)
-    features_path = scene_dir / str(obj["features"])
-    require(features_path.is_file(), features_path, "features file not found")
-    try:
-        features = np.load(features_path, allow_pickle=False)
-    except (ValueError, OSError) as exc:
-        raise FormatError(f"{features_path}: not a readable .npy array ({exc})") from None
+        labels.append(p.get("label"))
     n = len(ids)
-    require(
-        features.ndim == 2,
-        features_path,
-        f"features must be 2-D (N x D), got shape {features.shape}",
-    )
-    require(
-        features.shape[0] == n,
-        features_path,
-        f"has {features.shape[0]} rows but scene.json lists {n} primitives",
-    )
-    require(
-        features.dtype == np.float32, features_path, f"dtype is {features.dtype}, expected float32"
-    )
+    require(len(set(ids)) == n, path, f"duplicate primitive ids: {_duplicates(np.asarray(ids))}")
+    features_path = scene_file_path(scene_dir, obj["features"], path, allow_outside)
+    features = read_features(features_path, n)
     prims = object.__new__(PrimitiveSet)
     fields: dict[str, Any] = {
         "ids": np.asarray(ids, dtype=np.int64),
@@ -193,7 +248,8 @@ def load_scene(scene_dir: str | os.PathLike) -> PrimitiveSet:
     }
     for key, value in fields.items():
         object.__setattr__(prims, key, value)
-    validate_primitives(prims, features_path if features.shape[0] == n else path)
+    # what remains to check (finite, non-zero features) is about the features file's contents
+    validate_primitives(prims, features_path)
     return prims
 
 

@@ -10,6 +10,8 @@ from typing import Any
 import numpy as np
 
 from ashita.data.io import as_vector3, atomic_write_json, read_json, require
+from ashita.data.schema import check_document
+from ashita.errors import FormatError
 
 SCENE_GRAPH_FORMAT = "ashita.scene_graph/1"
 
@@ -57,11 +59,11 @@ class SceneGraph:
     def __post_init__(self) -> None:
         ids = [n.id for n in self.nodes]
         if len(set(ids)) != len(ids):
-            raise ValueError("duplicate scene-graph node ids")
+            raise FormatError("duplicate scene-graph node ids")
         known = set(ids)
         for node in self.nodes:
             if node.parent is not None and node.parent not in known:
-                raise ValueError(f"node {node.id} has unknown parent {node.parent}")
+                raise FormatError(f"node {node.id} has unknown parent {node.parent}")
 
     def layer(self, layer: Layer) -> list[SceneNode]:
         return [n for n in self.nodes if n.layer == layer]
@@ -111,6 +113,7 @@ class SceneGraph:
             path,
             f"format is '{obj.get('format')}', expected '{SCENE_GRAPH_FORMAT}'",
         )
+        check_document(obj, "scene_graph", path)
         by_label = {layer.label: layer for layer in Layer}
         parents: dict[str, str] = {}
         for edge in obj.get("edges", []):
@@ -142,9 +145,8 @@ class SceneGraph:
                 scene=str(obj.get("scene", "scene")),
                 encoder=str(obj.get("encoder", "")),
             )
-        except ValueError as exc:
-            require(False, path, str(exc))
-            raise
+        except FormatError as exc:
+            raise FormatError(f"{path}: {exc}") from None
 
 
 def load_scene_graph(path: str | os.PathLike) -> SceneGraph:

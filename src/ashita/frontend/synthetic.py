@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ashita import checks
 from ashita.data import PrimitiveSet
 from ashita.frontend.pipeline import (
     FrontendConfig,
@@ -42,6 +43,16 @@ class SurveyConfig:
     """Camera motion per frame between stops (metres)."""
     camera_height: float = 1.4
     pitch_deg: float = -25.0
+
+    def __post_init__(self) -> None:
+        checks.integer("width", self.width, 8, 640)
+        checks.integer("height", self.height, 8, 480)
+        # below 0.1 m the grid of stops grows without bound (0 never ends)
+        checks.finite("spacing", self.spacing, 0.1, checks.MAX_METRES)
+        checks.integer("spin_frames", self.spin_frames, 1, 360)
+        checks.finite("step", self.step, 0.01, checks.MAX_METRES)
+        checks.finite("camera_height", self.camera_height, -checks.MAX_METRES, checks.MAX_METRES)
+        checks.finite("pitch_deg", self.pitch_deg, -90.0, 90.0)
 
 
 def render_survey(

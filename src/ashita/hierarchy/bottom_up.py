@@ -10,6 +10,7 @@ from enum import Enum
 
 import numpy as np
 
+from ashita import checks
 from ashita.errors import AshitaError
 from ashita.hierarchy.entities import EntityIndex
 from ashita.ib.hib import HIBConfig, chain_relevance, solve_hib
@@ -53,8 +54,10 @@ class BottomUpConfig:
     """Solver settings (beta = 10 in the pipeline)."""
 
     def __post_init__(self) -> None:
-        if not self.temperature > 0:
-            raise AshitaError(f"temperature must be positive, got {self.temperature}")
+        checks.optional(checks.finite, "similarity_threshold", self.similarity_threshold, 0.0, 1.0)
+        checks.positive("temperature", self.temperature, 1e6)
+        # similarity / temperature must stay far from overflow in the softmax
+        checks.finite("temperature", self.temperature, 1e-6)
 
 
 def cosine_similarities(unit_features: np.ndarray, item_embeddings: np.ndarray) -> np.ndarray:

@@ -33,6 +33,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse.csgraph import connected_components
 
+from ashita import checks
 from ashita.data import PrimitiveSet
 from ashita.hierarchy.bottom_up import BottomUp
 from ashita.hierarchy.entities import EntityIndex
@@ -71,6 +72,17 @@ class ContextConfig:
     distinct_twins: bool = True
     """Items of one task with the same name (two steps each needing "a plant") take different
     instances while there are enough: a task names an object twice for two objects."""
+
+    def __post_init__(self) -> None:
+        checks.positive("sigma", self.sigma, checks.MAX_METRES)
+        checks.finite("sigma", self.sigma, 1e-6)
+        checks.finite("cap", self.cap, 0.0, 1e6)
+        checks.finite("temperature", self.temperature, 1e-6, 1e6)
+        checks.finite("touch", self.touch, 0.0, checks.MAX_METRES)
+        checks.unit_interval("similarity_floor", self.similarity_floor)
+        checks.integer("global_candidates", self.global_candidates, 0, 1_000_000)
+        checks.finite("step_room_weight", self.step_room_weight, 0.0, 1e6)
+        checks.integer("refine_steps", self.refine_steps, 0, 10_000)
 
 
 @dataclass(frozen=True)

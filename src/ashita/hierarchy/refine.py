@@ -11,6 +11,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from ashita import checks
 from ashita.backends.llm import LLM
 from ashita.backends.llm import questions as ask_llm
 from ashita.data import Item, PrimitiveSet, Subtask, Task, TaskHierarchy
@@ -32,6 +33,12 @@ class RefineConfig:
     """At most this many suggestions per subtask, the most similar first."""
     new_subtasks: bool = True
     """Ask for new subtasks (False in grounding mode: only items of given subtasks are refined)."""
+
+    def __post_init__(self) -> None:
+        checks.unit_interval("item_threshold", self.item_threshold)
+        checks.unit_interval("task_threshold", self.task_threshold)
+        checks.integer("words_per_primitive", self.words_per_primitive, 1, 1000)
+        checks.integer("max_suggestions", self.max_suggestions, 0, 10_000)
 
 
 @dataclass(frozen=True)

@@ -39,7 +39,8 @@ from enum import Enum
 import numpy as np
 from scipy.special import xlogy
 
-from ashita.errors import AshitaError
+from ashita import checks
+from ashita.errors import AshitaError, ConfigError
 from ashita.ib.measures import LOG_FLOOR, safe_log
 
 
@@ -50,6 +51,12 @@ class KLDirection(str, Enum):
     """KL(p(t|s_k) || p(t|s_{k-1})): cluster first, as in the paper and its tutorial (default)."""
     TEXTBOOK = "textbook"
     """KL(p(t|s_{k-1}) || p(t|s_k)): Tishby's IB, for ablations."""
+
+
+#: Largest beta accepted (results stop changing long before: every map is a hard assignment).
+MAX_BETA = 1e6
+#: Largest iteration budget accepted.
+MAX_ITERS = 10_000_000
 
 
 @dataclass(frozen=True)
@@ -76,14 +83,17 @@ class HIBConfig:
     can rise, so this stops early, before the maps are stationary; off by default (|change| < tol)."""
 
     def __post_init__(self) -> None:
-        if not np.isfinite(self.beta) or self.beta < 0:
-            raise AshitaError(f"beta must be a finite non-negative number, got {self.beta}")
-        if self.min_iters < 1 or self.max_iters < self.min_iters:
-            raise AshitaError(
+        # beta multiplies divergences inside exp(); past MAX_BETA the update is a hard assignment
+        # in floating point anyway, and 1e308 overflows to inf * 0 = NaN.
+        checks.finite("beta", self.beta, 0.0, MAX_BETA)
+        checks.integer("min_iters", self.min_iters, 1, MAX_ITERS)
+        checks.integer("max_iters", self.max_iters, 1, MAX_ITERS)
+        if self.max_iters < self.min_iters:
+            raise ConfigError(
                 f"need 1 <= min_iters <= max_iters, got {self.min_iters}, {self.max_iters}"
             )
-        if self.tol < 0 or self.merge_tol < 0:
-            raise AshitaError("tol and merge_tol must be non-negative")
+        checks.finite("tol", self.tol, 0.0)
+        checks.finite("merge_tol", self.merge_tol, 0.0)
 
 
 @dataclass(frozen=True)

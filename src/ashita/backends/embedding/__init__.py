@@ -6,8 +6,10 @@ text encoder that lives in the same feature space as its primitives.
 
 from __future__ import annotations
 
+import contextlib
 import functools
-from collections.abc import Sequence
+import logging
+from collections.abc import Iterator, Sequence
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -31,9 +33,10 @@ class TextEncoder(Protocol):
 
 def normalise_rows(array: np.ndarray) -> np.ndarray:
     """Rows scaled to unit length as float32 (zero rows stay zero)."""
-    array = np.asarray(array, dtype=np.float32)
+    # the norm in float64: a float32 row of 1e38s has an infinite float32 norm (and became zero)
+    array = np.asarray(array, dtype=np.float64)
     norms = np.linalg.norm(array, axis=1, keepdims=True)
-    return np.where(norms > 0, array / np.maximum(norms, 1e-30), 0.0).astype(np.float32)
+    return np.where(norms > 0, array / np.maximum(norms, 1e-300), 0.0).astype(np.float32)
 
 
 class CachedEncoder:
@@ -64,8 +67,9 @@ class WordLlamaEncoder:
         try:
             from pathlib import Path
 
-            import wordllama
-            from wordllama import WordLlama
+            with root_logging_kept():
+                import wordllama
+                from wordllama import WordLlama
         except ImportError as exc:  # pragma: no cover - core dependency
             raise BackendError("wordllama is not installed: pip install wordllama") from exc
         try:
@@ -89,6 +93,21 @@ class WordLlamaEncoder:
         return normalise_rows(np.asarray(vectors))
 
 
+@contextlib.contextmanager
+def root_logging_kept() -> Iterator[None]:
+    """Undo what an import does to the root logger: wordllama runs `logging.basicConfig(level=INFO)`
+    at import, which would print httpx and matplotlib INFO lines on stderr (even with --quiet)."""
+    root = logging.getLogger()
+    handlers, level = list(root.handlers), root.level
+    try:
+        yield
+    finally:
+        for handler in root.handlers[:]:
+            if handler not in handlers:
+                root.removeHandler(handler)
+        root.setLevel(level)
+
+
 def readable_text(text: str) -> str:
     # HM3D-style labels use underscores for spaces ("kitchen_cabinet").
     return str(text).replace("_", " ").strip() or "thing"
@@ -101,6 +120,27 @@ def parse_spec(spec: str) -> tuple[str, str]:
             f"encoder spec '{spec}' must look like KIND:NAME, e.g. {DEFAULT_ENCODER}"
         )
     return kind, name
+
+
+ENCODER_KINDS = ("wordllama", "minilm", "open_clip")
+
+
+def check_spec(spec: str) -> None:
+    """Raise a BackendError unless `spec` names a known encoder kind in its form (nothing is
+    loaded): a scene recording a spec no command can build would be rejected by every command."""
+    kind, name = parse_spec(spec)
+    if kind not in ENCODER_KINDS:
+        raise BackendError(
+            f"unknown encoder kind '{kind}' in '{spec}' (known: {', '.join(ENCODER_KINDS)})"
+        )
+    if kind == "wordllama":
+        config, _, dim = name.rpartition("_")
+        if not config or not dim.isdigit():
+            raise BackendError(
+                f"wordllama spec '{spec}' must be wordllama:CONFIG_DIM, e.g. {DEFAULT_ENCODER}"
+            )
+    if any(c.isspace() or not c.isprintable() for c in spec):
+        raise BackendError(f"encoder spec {spec!r} contains blanks or control characters")
 
 
 @functools.lru_cache(maxsize=8)
