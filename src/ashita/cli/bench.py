@@ -13,7 +13,7 @@ from ashita.data.io import atomic_write_json
 from ashita.data.outputs import MANIFEST, write_manifest
 from ashita.errors import AshitaError
 from ashita.pipeline import Mode
-from ashita.text_safety import say
+from ashita.text.terminal import say
 
 #: The report files of one bench run.
 REPORT_FILES = ("results.md", "results.json", "results.png")

@@ -18,7 +18,7 @@ from ashita.hierarchy.refine import RefineConfig
 from ashita.hierarchy.scene_update import GroundingStrategy, SceneUpdateConfig
 from ashita.ib.hib import HIBConfig
 from ashita.pipeline import PipelineConfig, PipelineResult
-from ashita.text_safety import say, terminal_safe
+from ashita.text.terminal import say, terminal_safe
 
 OUTPUT_FILES = (
     "hierarchy.json",

@@ -16,7 +16,7 @@ from ashita.cli.common import (
 )
 from ashita.cli.run import run_task_analysis
 from ashita.demo import DEMO_TASKS, demo_scene
-from ashita.text_safety import say
+from ashita.text.terminal import say
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:

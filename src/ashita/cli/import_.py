@@ -12,7 +12,7 @@ from ashita.data.io import atomic_write_json
 from ashita.data.outputs import check_out_dir, output_set
 from ashita.data.primitives import FEATURES_FILE, SCENE_FILE, save_scene
 from ashita.errors import AshitaError
-from ashita.text_safety import say
+from ashita.text.terminal import say
 
 IMPORT_RECORD = "import.json"
 #: What an imported scene folder holds (an earlier import there is replaced whole).

@@ -95,7 +95,7 @@ def _main(argv: Sequence[str] | None) -> int:
 
 
 def _error(message: str, code: int = 2) -> int:
-    from ashita.text_safety import terminal_safe
+    from ashita.text.terminal import terminal_safe
 
     print(f"ashita: error: {terminal_safe(message, newlines=False)}", file=sys.stderr)
     return code

@@ -8,7 +8,7 @@ from pathlib import Path
 from ashita.data import load_scene
 from ashita.data.outputs import check_out_dir, output_set
 from ashita.errors import AshitaError
-from ashita.text_safety import say
+from ashita.text.terminal import say
 
 #: What a rendered RGB-D folder holds (an earlier render there is replaced whole).
 RENDER_OUTPUTS = ("rgb", "depth", "instance", "labels.json", "intrinsics.json", "poses.txt")

@@ -9,7 +9,7 @@ from ashita.data import PrimitiveSet, TaskHierarchy, load_hierarchy, load_scene,
 from ashita.data.io import read_json, require
 from ashita.data.outputs import MANIFEST, check_manifest, write_manifest
 from ashita.errors import FormatError
-from ashita.text_safety import say
+from ashita.text.terminal import say
 
 PAGE_NAME = "viewer.html"
 

@@ -34,6 +34,7 @@ from ashita.backends.embedding import DEFAULT_ENCODER, make_encoder
 from ashita.data.hierarchy import Subtask, Task, TaskHierarchy
 from ashita.data.io import as_vector3, atomic_write_json, read_json, require
 from ashita.data.primitives import PrimitiveSet, load_scene, save_scene
+from ashita.data.schema import check_document
 from ashita.errors import FormatError
 from ashita.eval.world import (
     NO_OBJECT,
@@ -250,6 +251,7 @@ def load_case(directory: str | os.PathLike) -> BenchmarkCase:
     )
     for key in ("name", "setting", "objects", "tasks", "primitive_to_object"):
         require(key in obj, path, f"missing '{key}'")
+    check_document(obj, "bench_tasks", path)
     require(
         obj.get("encoder", prims.encoder) == prims.encoder,
         path,

@@ -18,6 +18,7 @@ from pathlib import Path
 from types import MappingProxyType
 
 from ashita.data.io import read_json, require
+from ashita.data.schema import check_document
 
 KNOWLEDGE_FORMAT = "ashita.knowledge/1"
 
@@ -114,6 +115,7 @@ def _load(path: str) -> Knowledge:
         path,
         f"format is {raw.get('format')!r}, expected {KNOWLEDGE_FORMAT!r}",
     )
+    check_document(raw, "knowledge", path)
     items_raw = raw.get("items")
     require(isinstance(items_raw, dict) and items_raw, path, "'items' must be a non-empty object")
     synonyms: dict[str, tuple[str, ...]] = {}
