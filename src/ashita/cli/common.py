@@ -162,6 +162,12 @@ def resolve_llm(args: argparse.Namespace, encoder_spec: str) -> LLM:
 KNOWN_OUTPUTS = (*OUTPUT_FILES, "scene_graph.sparkdsg", "scene")
 
 
+def llm_log(llm: LLM | None) -> dict[str, Any] | None:
+    """A guided local model's record of the run (fallbacks, token usage); None for other LLMs."""
+    report = getattr(llm, "report", None)
+    return report() if callable(report) else None
+
+
 def check_out_dir(out_dir: Path) -> None:
     """Refuse an --out that cannot become the output folder, before any work is done."""
     outputs.check_out_dir(out_dir, KNOWN_OUTPUTS)
@@ -173,9 +179,13 @@ def write_outputs(
     prims: PrimitiveSet,
     run_info: dict[str, Any],
     include_scene: bool = False,
+    llm_log: dict[str, Any] | None = None,
 ) -> list[Path]:
     """Write the run's files as one output set (see `ashita.data.outputs`): they appear in
-    `out_dir` together, replacing an earlier run's set, or not at all. Returns the final paths."""
+    `out_dir` together, replacing an earlier run's set, or not at all. Returns the final paths.
+
+    `llm_log` (a guided local model's fallbacks and token usage) goes into iterations.json as "llm".
+    """
     from ashita.viz.page import write_page
 
     names = list(OUTPUT_FILES)
@@ -185,9 +195,10 @@ def write_outputs(
             names.append("scene")
         atomic_write_json(tmp / "hierarchy.json", result.hierarchy.to_json(grounded=True))
         save_scene_graph(result.scene.graph, tmp / "scene_graph.json")
-        atomic_write_json(
-            tmp / "iterations.json", {"iterations": [entry.to_json() for entry in result.log]}
-        )
+        iterations: dict[str, Any] = {"iterations": [entry.to_json() for entry in result.log]}
+        if llm_log is not None:
+            iterations["llm"] = llm_log
+        atomic_write_json(tmp / "iterations.json", iterations)
         atomic_write_json(
             tmp / "config.json",
             {**run_info, "mode": result.mode.value, "pipeline": result.config.to_json()},
@@ -259,10 +270,14 @@ class Progress:
 
 
 def finish(
-    args: argparse.Namespace, result: PipelineResult, prims: PrimitiveSet, info: dict[str, Any]
+    args: argparse.Namespace,
+    result: PipelineResult,
+    prims: PrimitiveSet,
+    info: dict[str, Any],
+    llm: LLM | None = None,
 ) -> int:
     """Write a run's outputs to `args.out` and print the grounded hierarchy (unless quiet)."""
-    write_outputs(args.out, result, prims, info)
+    write_outputs(args.out, result, prims, info, llm_log=llm_log(llm))
     if not args.quiet:
         print_hierarchy(result.hierarchy, prims)
         say(f"wrote {args.out}/hierarchy.json, scene_graph.json, viewer.html")

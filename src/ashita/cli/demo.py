@@ -9,6 +9,7 @@ from pathlib import Path
 from ashita.cli.common import (
     add_method_options,
     check_out_dir,
+    llm_log,
     print_hierarchy,
     resolve_encoder,
     resolve_llm,
@@ -59,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
         "encoder": encoder.spec,
         "llm": llm.spec,
     }
-    write_outputs(args.out, result, prims, info, include_scene=True)
+    write_outputs(args.out, result, prims, info, include_scene=True, llm_log=llm_log(llm))
     if not args.quiet:
         print_hierarchy(result.hierarchy, prims)
         say(

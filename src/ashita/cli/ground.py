@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from ashita.backends.llm.guided import scene_context
 from ashita.cli.common import (
     Progress,
     add_method_options,
@@ -50,9 +51,16 @@ def run(args: argparse.Namespace) -> int:
     encoder = resolve_encoder(args, prims)
     llm = resolve_llm(args, encoder.spec)
     config = pipeline_config(args)
-    result = run_pipeline(
-        prims, hierarchy, encoder, llm, config, mode=Mode.GROUNDING, progress=Progress(args.quiet)
-    )
+    with scene_context(llm, prims, encoder):
+        result = run_pipeline(
+            prims,
+            hierarchy,
+            encoder,
+            llm,
+            config,
+            mode=Mode.GROUNDING,
+            progress=Progress(args.quiet),
+        )
     info = {
         "command": "ground",
         "scene_dir": str(args.scene_dir.resolve()),
@@ -60,4 +68,4 @@ def run(args: argparse.Namespace) -> int:
         "encoder": encoder.spec,
         "llm": llm.spec,
     }
-    return finish(args, result, prims, info)
+    return finish(args, result, prims, info, llm)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from ashita.backends.llm.guided import scene_context
 from ashita.cli.common import (
     Progress,
     add_method_options,
@@ -62,19 +63,20 @@ def run(args: argparse.Namespace) -> int:
         "encoder": encoder.spec,
         "llm": llm.spec,
     }
-    return finish(args, result, prims, info)
+    return finish(args, result, prims, info, llm)
 
 
 def run_task_analysis(prims, tasks, encoder, llm, args):
     progress = Progress(args.quiet)
     progress(0, args.iterations, "initial hierarchy from the LLM")
-    hierarchy = initial_hierarchy(tasks, llm)
-    return run_pipeline(
-        prims,
-        hierarchy,
-        encoder,
-        llm,
-        pipeline_config(args),
-        mode=Mode.TASK_ANALYSIS,
-        progress=progress,
-    )
+    with scene_context(llm, prims, encoder):
+        hierarchy = initial_hierarchy(tasks, llm)
+        return run_pipeline(
+            prims,
+            hierarchy,
+            encoder,
+            llm,
+            pipeline_config(args),
+            mode=Mode.TASK_ANALYSIS,
+            progress=progress,
+        )

@@ -35,6 +35,7 @@ import numpy as np
 import ashita
 from ashita.backends.embedding import DEFAULT_ENCODER, TextEncoder, make_encoder
 from ashita.backends.llm import LLM, make_llm
+from ashita.backends.llm.guided import scene_context
 from ashita.data import TaskHierarchy
 from ashita.data.io import atomic_write_json
 from ashita.errors import AshitaError, BackendError
@@ -209,7 +210,8 @@ def run_job(job: Job) -> dict[str, Any]:
     error = trace = None
     crashed = False
     try:
-        hierarchy = job.method.predict(job.case, llm, encoder, job.mode)
+        with scene_context(llm, job.case.primitives, encoder):
+            hierarchy = job.method.predict(job.case, llm, encoder, job.mode)
     except AshitaError as exc:
         error = f"{type(exc).__name__}: {exc}"
     except Exception as exc:  # noqa: BLE001 - a bug in one method must not lose the other cells

@@ -118,7 +118,9 @@ def ask(llm: LLM, query: Query, *, retries: int = 2, check: Check | None = None)
 
     An invalid answer (not JSON, schema violation, failed `check`) is re-asked up to `retries` times
     with the reason appended to the prompt; a caching backend forgets it and stores only the final valid
-    answer, under the original query. After the last try: LLMAnswerError naming the question and reason.
+    answer, under the original query. After the last try: LLMAnswerError naming the question and reason,
+    unless `llm` has a `fallback` LLM: then the question goes to it (and `llm.note_fallback(query,
+    reason, tries)` records the switch).
     """
     if retries < 0:
         raise ValueError("retries must be >= 0")
@@ -140,6 +142,13 @@ def ask(llm: LLM, query: Query, *, retries: int = 2, check: Check | None = None)
         if callable(remember):
             remember(query, text)
         return value
+    fallback = getattr(llm, "fallback", None)
+    if fallback is not None:
+        # A backend with a fallback (a small local model) hands this one question over, and says so.
+        note = getattr(llm, "note_fallback", None)
+        if callable(note):
+            note(query, reason, retries + 1)
+        return ask(fallback, query, retries=retries, check=check)
     raise LLMAnswerError(
         f"{llm.spec} gave no valid answer to '{query.name}' in {retries + 1} tries; last: {reason}"
     )

@@ -1,16 +1,22 @@
 """OpenAI-compatible chat completions (OpenAI, vLLM, llama.cpp server, LM Studio, Ollama).
 
-The `openai` client is used with its own retries off; this module retries 429, 5xx, timeouts and
-connection errors itself, with exponential backoff, so that the behaviour is explicit and testable.
+The `openai` client is used with its own retries off; this module retries 408, 409, 429, 5xx, timeouts,
+connection errors and malformed responses itself, with exponential backoff, so that the behaviour is
+explicit and testable. The response body is read raw and checked here (not by the client): a body that is
+not JSON (truncated, an HTML error page), no or empty `choices`, a message without content are retried
+and, when they persist, end in a one-line BackendError, never in a traceback from inside the client.
 """
 
 from __future__ import annotations
 
+import json
+import math
 import os
 import time
 from dataclasses import dataclass
 
 from ashita.backends.llm.base import Query
+from ashita.backends.llm.llamacpp import Usage
 from ashita.errors import BackendError
 
 OLLAMA_BASE_URL = "http://localhost:11434/v1"
@@ -33,6 +39,31 @@ class HTTPConfig:
     """Sampling temperature sent with each request (None: the server's default)."""
     max_tokens: int | None = None
     """Answer length limit sent with each request (None: the server's default)."""
+
+    def __post_init__(self) -> None:
+        check_transport(self.timeout_s, self.max_retries, self.backoff_s)
+        if not (math.isfinite(self.backoff_max_s) and self.backoff_max_s >= 0):
+            raise BackendError(f"LLM backoff_max_s must be >= 0, got {self.backoff_max_s}")
+        if self.max_tokens is not None and self.max_tokens < 1:
+            raise BackendError(f"LLM max_tokens must be at least 1, got {self.max_tokens}")
+
+
+def check_transport(timeout_s: float, max_retries: int, backoff_s: float) -> None:
+    """One-line errors for a request timeout, retry count or backoff that cannot work."""
+    if isinstance(timeout_s, bool) or not isinstance(timeout_s, (int, float)):
+        raise BackendError(f"the LLM timeout must be a number of seconds, got {timeout_s!r}")
+    if not (math.isfinite(timeout_s) and timeout_s > 0):
+        raise BackendError(f"the LLM timeout must be a positive number of seconds, got {timeout_s}")
+    if isinstance(max_retries, bool) or not isinstance(max_retries, int) or max_retries < 0:
+        raise BackendError(f"LLM max_retries must be an integer >= 0, got {max_retries!r}")
+    if isinstance(backoff_s, bool) or not isinstance(backoff_s, (int, float)):
+        raise BackendError(f"LLM backoff must be a number of seconds, got {backoff_s!r}")
+    if not (math.isfinite(backoff_s) and backoff_s >= 0):
+        raise BackendError(f"LLM backoff must be >= 0 seconds, got {backoff_s}")
+
+
+class MalformedResponse(Exception):
+    """Internal: the server's 200 response is not a usable chat completion (one-line reason)."""
 
 
 class OpenAICompatibleLLM:
@@ -75,6 +106,8 @@ class OpenAICompatibleLLM:
         self.base_url = str(self._client.base_url)
         self._structured = True  # cleared if the server rejects json_schema response formats
         self._temperature = config.temperature  # cleared if the model rejects setting it
+        self.usage = Usage()
+        """Token counts the server reported and the time its answers took."""
 
     def answer(self, query: Query) -> str:
         openai = self._openai
@@ -94,7 +127,7 @@ class OpenAICompatibleLLM:
                     # Some models accept only their default temperature.
                     self._temperature = None
                     continue
-                if status != 429 and status < 500:
+                if status not in (408, 409, 429) and status < 500:
                     raise BackendError(
                         f"{self.spec} at {self.base_url}: HTTP {status} for '{query.name}': "
                         f"{_short(exc)}"
@@ -105,7 +138,10 @@ class OpenAICompatibleLLM:
                 reason = f"timed out after {self.config.timeout_s:g} s"
                 retry_after = None
             except openai.APIConnectionError as exc:
-                reason = f"connection failed ({_short(exc)})"
+                reason = f"connection failed ({_short(_root_cause(exc))})"
+                retry_after = None
+            except MalformedResponse as exc:
+                reason = f"malformed response: {exc}"
                 retry_after = None
             failures += 1
             if failures < attempts:
@@ -129,7 +165,8 @@ class OpenAICompatibleLLM:
             options["temperature"] = self._temperature
         if self.config.max_tokens is not None:
             options["max_tokens"] = self.config.max_tokens
-        response = self._client.chat.completions.create(
+        start = time.perf_counter()
+        raw = self._client.chat.completions.with_raw_response.create(
             model=self.model,
             messages=[
                 {"role": "system", "content": query.system},
@@ -137,9 +174,71 @@ class OpenAICompatibleLLM:
             ],
             **options,
         )
-        if not response.choices:
-            return ""
-        return response.choices[0].message.content or ""
+        http = raw.http_response
+        content, usage = completion_content(http.text, http.headers.get("content-type", ""))
+        self.usage.seconds += time.perf_counter() - start
+        self.usage.requests += 1
+        self.usage.prompt_tokens += usage.get("prompt_tokens", 0)
+        self.usage.completion_tokens += usage.get("completion_tokens", 0)
+        return content
+
+
+def completion_content(body: str, content_type: str = "") -> tuple[str, dict[str, int]]:
+    """The answer text and token counts of a chat-completion body; MalformedResponse if it has none."""
+    try:
+        data = json.loads(body)
+    except ValueError as exc:
+        what = "empty" if not body.strip() else "not JSON"
+        if body.lstrip().startswith("<"):
+            what = "an HTML/XML page, not JSON"
+        kind = f" ({content_type.split(';')[0].strip()})" if content_type else ""
+        detail = (
+            ""
+            if not body.strip()
+            else f"; {exc.__class__.__name__} at char {getattr(exc, 'pos', '?')}"
+        )
+        raise MalformedResponse(f"the body is {what}{kind}{detail}") from None
+    if not isinstance(data, dict):
+        raise MalformedResponse(f"the body is JSON {type(data).__name__}, not an object")
+    if "choices" not in data and isinstance(data.get("error"), (dict, str)):
+        error = data["error"]
+        message = error.get("message") if isinstance(error, dict) else error
+        raise MalformedResponse(f"the server answered an error: {_short_text(str(message))}")
+    choices = data.get("choices")
+    if not isinstance(choices, list):
+        raise MalformedResponse("the body has no 'choices' list")
+    if not choices:
+        raise MalformedResponse("'choices' is empty")
+    first = choices[0]
+    message = first.get("message") if isinstance(first, dict) else None
+    if not isinstance(message, dict):
+        raise MalformedResponse("the first choice has no 'message' object")
+    content = message.get("content")
+    if content is None:
+        finish = first.get("finish_reason")
+        why = f" (finish_reason {finish!r})" if finish else ""
+        raise MalformedResponse(f"the message content is null{why}")
+    if not isinstance(content, str):
+        raise MalformedResponse(f"the message content is {type(content).__name__}, not text")
+    usage: dict[str, int] = {}
+    raw_usage = data.get("usage")
+    if isinstance(raw_usage, dict):
+        for key in ("prompt_tokens", "completion_tokens"):
+            value = raw_usage.get(key)
+            if isinstance(value, int) and not isinstance(value, bool) and value >= 0:
+                usage[key] = value
+    return content, usage
+
+
+def _root_cause(exc: BaseException) -> BaseException:
+    # The client wraps httpx's error ("Server disconnected without sending a response.").
+    cause = exc.__cause__ or exc.__context__
+    return cause if cause is not None and str(cause) else exc
+
+
+def _short_text(text: str, limit: int = 200) -> str:
+    flat = " ".join(text.split())
+    return flat if len(flat) <= limit else flat[: limit - 3] + "..."
 
 
 def _retry_after(exc: Exception) -> float | None:
