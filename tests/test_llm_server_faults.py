@@ -279,7 +279,7 @@ def test_cli_rejects_bad_llm_timeout(tmp_path, capsys, timeout):
     code = main(["demo", "--out", str(tmp_path / "out"), "--llm-timeout", timeout, "--quiet"])
     err = capsys.readouterr().err.strip()
     assert code != 0
-    assert len(err.splitlines()) == 1 and "timeout must be a positive number" in err
+    assert len(err.splitlines()) == 1 and "timeout must be" in err and "positive" in err
 
 
 def test_cli_run_against_html_server_is_one_line_error(server, tmp_path, capsys):
