@@ -102,7 +102,14 @@ def test_small_run_produces_both_tables(sequential, case, methods, tmp_path, cap
     for name in TWO_METHODS:
         assert f"| gt | {name} |" in md
     written = write_report(report, tmp_path)
-    assert [p.name for p in written] == ["results.md", "results.json", "results.png"]
+    # A pipeline row (no-refinement) adds the reliability diagram of its confidences.
+    assert [p.name for p in written] == [
+        "results.md",
+        "results.json",
+        "results.png",
+        "reliability.png",
+    ]
+    assert "strict" in md and "target" in md and "Confidence calibration" in md
     assert (tmp_path / "results.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     data = json.loads((tmp_path / "results.json").read_text())
     rows = {(r["setting"], r["method"]): r for r in data["grounding"]}

@@ -20,11 +20,13 @@ from ashita.backends.embedding import TextEncoder
 from ashita.backends.llm import LLM
 from ashita.data import PrimitiveSet, TaskHierarchy
 from ashita.errors import AshitaError
+from ashita.hierarchy.absence import AbsenceConfig, Assessment, apply_absence, assess_groundings
 from ashita.hierarchy.refine import (
     RefineConfig,
     Refinement,
     complete_items,
     initial_hierarchy,
+    offer_substitutes,
     refine_hierarchy,
     suggest_items,
 )
@@ -61,6 +63,8 @@ class PipelineConfig:
     """Use groundings as spatial priors in the next round; False is the paper's ablation."""
     refinement: bool = True
     """Refine the hierarchy with the word bank and the LLM; False is the paper's ablation."""
+    absence: AbsenceConfig = field(default_factory=AbsenceConfig)
+    """Honest absence and calibrated confidence, applied after every grounding (`hierarchy.absence`)."""
 
     def __post_init__(self) -> None:
         checks.integer("iterations", self.iterations, 1, MAX_ITERATIONS)
@@ -95,6 +99,8 @@ class PipelineResult:
     log: tuple[IterationLog, ...]
     config: PipelineConfig
     mode: Mode
+    assessment: Assessment | None = None
+    """The last round's absence decision and grounding evidence (None when absence is off)."""
 
 
 Progress = Callable[[int, int, str], None]
@@ -119,19 +125,40 @@ def run_pipeline(
     refine_config = config.refine
     if mode is Mode.GROUNDING:
         refine_config = replace(refine_config, new_subtasks=False)
-    if config.refinement and wordbank is None:
+    assessing = config.absence.enabled or config.absence.calibrate
+    if (config.refinement or assessing) and wordbank is None:
         wordbank = WordBank.build(encoder)
     current = hierarchy.ungrounded()
     priors: dict[str, tuple[np.ndarray, float]] | None = None
     log: list[IterationLog] = []
     previous_key = None
     scene = None
+    assessment = None
     grounded = current
+
+    def ground(hierarchy: TaskHierarchy) -> tuple[SceneHierarchy, TaskHierarchy]:
+        nonlocal assessment
+        scene = scene_hierarchy_update(prims, hierarchy, encoder, config.scene, priors)
+        if not assessing:
+            return scene, apply_groundings(hierarchy, scene.groundings)
+        assessment = assess_groundings(
+            scene,
+            hierarchy,
+            prims,
+            encoder,
+            wordbank,
+            config.absence,
+            strategy=config.scene.grounding.value,
+        )
+        scene = assessment.scene
+        return scene, apply_absence(
+            apply_groundings(hierarchy, scene.groundings), assessment.absent
+        )
+
     for iteration in range(1, config.iterations + 1):
         if progress:
             progress(iteration, config.iterations, "scene hierarchy update")
-        scene = scene_hierarchy_update(prims, current, encoder, config.scene, priors)
-        grounded = apply_groundings(current, scene.groundings)
+        scene, grounded = ground(current)
         if config.spatial_update:
             priors = item_spatial_priors(grounded)
         refinement: Refinement | None = None
@@ -142,6 +169,10 @@ def run_pipeline(
                 scene.pruned_by_subtask, prims, wordbank, current, refine_config
             )
             refinement = refine_hierarchy(current, suggestions, llm, refine_config)
+            if assessment is not None and assessment.absent:
+                refinement = offer_substitutes(
+                    refinement, assessment.absent, prims, encoder, wordbank, llm, refine_config
+                )
         log.append(_log_entry(iteration, grounded, scene, refinement))
         key = _grounding_key(scene)
         changed = refinement is not None and refinement.changed
@@ -155,11 +186,17 @@ def run_pipeline(
             # The last refinement added entities: ground them so output and scene graph agree.
             if progress:
                 progress(config.iterations, config.iterations, "grounding what refinement added")
-            scene = scene_hierarchy_update(prims, current, encoder, config.scene, priors)
-            grounded = apply_groundings(current, scene.groundings)
+            scene, grounded = ground(current)
             log.append(_log_entry(config.iterations + 1, grounded, scene, None))
     assert scene is not None
-    return PipelineResult(hierarchy=grounded, scene=scene, log=tuple(log), config=config, mode=mode)
+    return PipelineResult(
+        hierarchy=grounded,
+        scene=scene,
+        log=tuple(log),
+        config=config,
+        mode=mode,
+        assessment=assessment,
+    )
 
 
 def _log_entry(

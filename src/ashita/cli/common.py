@@ -240,7 +240,8 @@ def print_hierarchy(hierarchy: TaskHierarchy, prims: PrimitiveSet) -> None:
                 if item.grounding is not None and labels:
                     names = sorted({labels.get(p, "?") for p in item.grounding.primitives})
                     seen = f" [dim]({_safe(', '.join(names))})[/]"
-                branch.add(f"[red]{_safe(item.name)}[/]  {_where(item.grounding)}{seen}")
+                where = _where(item.grounding) if item.absent is None else _absent(item.absent)
+                branch.add(f"[red]{_safe(item.name)}[/]  {where}{seen}")
         console.print(tree)
 
 
@@ -256,6 +257,13 @@ def _where(grounding, prefix: str = "") -> str:
         return "[dim]ungrounded[/]"
     x, y, z = grounding.center
     return f"[green]{prefix}@ ({x:.2f}, {y:.2f}, {z:.2f})[/] conf {grounding.confidence:.2f}"
+
+
+def _absent(record) -> str:
+    text = f"[yellow]absent[/] [dim](nearest: {_safe(record.nearest)} {record.similarity:.2f}"
+    if record.substitute:
+        text += f"; substitute: {_safe(record.substitute)}"
+    return text + ")[/]"
 
 
 class Progress:

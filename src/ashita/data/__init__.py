@@ -4,6 +4,7 @@ from ashita.data.hierarchy import (
     NULL_ITEM_NAMES,
     NULL_SUBTASK_ID,
     NULL_TASK_ID,
+    Absence,
     Grounding,
     Item,
     Subtask,
@@ -16,6 +17,7 @@ from ashita.data.primitives import PrimitiveSet, load_scene, save_scene
 from ashita.data.scene_graph import Layer, SceneGraph, SceneNode, load_scene_graph, save_scene_graph
 
 __all__ = [
+    "Absence",
     "NULL_ITEM_NAMES",
     "NULL_SUBTASK_ID",
     "NULL_TASK_ID",

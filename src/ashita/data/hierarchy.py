@@ -18,6 +18,8 @@ HIERARCHY_FORMAT = "ashita.hierarchy/1"
 NULL_TASK_ID = "null"
 NULL_SUBTASK_ID = "null.s0"
 NULL_ITEM_NAMES = ("item", "thing")
+ITEM_ROLES = ("target", "support")
+"""`Item.role`: the object a subtask acts on, or a supporting item (a tool, a container)."""
 
 
 @dataclass(frozen=True)
@@ -74,12 +76,62 @@ class Grounding:
 
 
 @dataclass(frozen=True)
+class Absence:
+    """Why an item stays ungrounded: the scene holds nothing of its kind (docs/formats.md)."""
+
+    nearest: str
+    """Word-bank name (or label) of the scene primitive most similar to the item's name."""
+    similarity: float
+    """Cosine similarity of the item's name and that primitive's feature."""
+    substitute: str | None = None
+    """Name of the in-scene item refinement offered in its place ("cup" for an absent "mug")."""
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"nearest": self.nearest, "similarity": float(self.similarity)}
+        if self.substitute is not None:
+            out["substitute"] = self.substitute
+        return out
+
+    @classmethod
+    def from_json(cls, obj: Any, path: str | os.PathLike, where: str) -> Absence | None:
+        if obj is None:
+            return None
+        require(isinstance(obj, dict), path, f"{where}.absent must be an object or null")
+        nearest, similarity = obj.get("nearest"), obj.get("similarity")
+        require(
+            isinstance(nearest, str) and nearest != "",
+            path,
+            f"{where}.absent.nearest must be a non-empty string",
+        )
+        require(
+            isinstance(similarity, (int, float))
+            and not isinstance(similarity, bool)
+            and bool(np.isfinite(similarity)),
+            path,
+            f"{where}.absent.similarity must be a finite number",
+        )
+        substitute = obj.get("substitute")
+        require(
+            substitute is None or (isinstance(substitute, str) and substitute != ""),
+            path,
+            f"{where}.absent.substitute must be a non-empty string when given",
+        )
+        unknown = sorted(set(obj) - {"nearest", "similarity", "substitute"})
+        require(not unknown, path, f"{where}.absent has unknown keys {unknown}")
+        return cls(nearest=nearest, similarity=float(similarity), substitute=substitute)
+
+
+@dataclass(frozen=True)
 class Item:
     """An object a subtask needs, named as a household item ("fork", "towel")."""
 
     id: str
     name: str
     grounding: Grounding | None = None
+    role: str | None = None
+    """"target" (the object the subtask acts on, at most one per subtask), "support", or None."""
+    absent: Absence | None = None
+    """Set when the item is ungrounded because the scene holds nothing of its kind."""
 
 
 @dataclass(frozen=True)
@@ -91,9 +143,28 @@ class Subtask:
     items: tuple[Item, ...] = ()
     grounding: Grounding | None = None
 
+    def __post_init__(self) -> None:
+        for item in self.items:
+            if item.role is not None and item.role not in ITEM_ROLES:
+                raise FormatError(
+                    f"item '{item.id}' has role '{item.role}', expected one of {ITEM_ROLES}"
+                )
+        if sum(item.role == "target" for item in self.items) > 1:
+            raise FormatError(f"subtask '{self.id}' has more than one target item")
+
+    @property
+    def target_item(self) -> Item | None:
+        """The item with role "target", if the subtask names one."""
+        return next((item for item in self.items if item.role == "target"), None)
+
     @property
     def target(self) -> Grounding | None:
-        """The grounding of the most confident grounded item (what grounding evaluation scores)."""
+        """The subtask's target grounding (what grounding evaluation scores): its target-role item's
+        grounding when it names one (None while that item is ungrounded or absent), else the most
+        confident grounded item's."""
+        named = self.target_item
+        if named is not None:
+            return named.grounding
         grounded = [item.grounding for item in self.items if item.grounding is not None]
         if not grounded:
             return None
@@ -175,7 +246,7 @@ class TaskHierarchy:
                         replace(
                             s,
                             grounding=None,
-                            items=tuple(replace(i, grounding=None) for i in s.items),
+                            items=tuple(replace(i, grounding=None, absent=None) for i in s.items),
                         )
                         for s in t.subtasks
                     ),
@@ -191,7 +262,7 @@ class TaskHierarchy:
                 t.id,
                 t.description,
                 tuple(
-                    (s.id, s.description, tuple((i.id, i.name) for i in s.items))
+                    (s.id, s.description, tuple((i.id, i.name, i.role) for i in s.items))
                     for s in t.subtasks
                 ),
             )
@@ -213,9 +284,7 @@ class TaskHierarchy:
         for task in self.tasks:
             subtasks = []
             for sub in task.subtasks:
-                items = [
-                    with_grounding({"id": i.id, "name": i.name}, i.grounding) for i in sub.items
-                ]
+                items = [with_grounding(_item_json(i), i.grounding) for i in sub.items]
                 sub_obj = with_grounding(
                     {"id": sub.id, "description": sub.description, "items": items}, sub.grounding
                 )
@@ -269,13 +338,33 @@ class TaskHierarchy:
                     where = f"tasks[{ti}].subtasks[{si}].items[{ii}]"
                     require(isinstance(i, dict), path, f"{where} must be an object")
                     _require_keys(i, ("id", "name"), path, where)
+                    role = i.get("role")
+                    require(
+                        role is None or role in ITEM_ROLES,
+                        path,
+                        f"{where}.role must be one of {list(ITEM_ROLES)} or null",
+                    )
+                    grounding = Grounding.from_json(i.get("grounding"), path)
+                    absent = Absence.from_json(i.get("absent"), path, where)
+                    require(
+                        absent is None or grounding is None,
+                        path,
+                        f"{where} is both grounded and absent",
+                    )
                     items.append(
                         Item(
                             id=str(i["id"]),
                             name=str(i["name"]),
-                            grounding=Grounding.from_json(i.get("grounding"), path),
+                            grounding=grounding,
+                            role=role,
+                            absent=absent,
                         )
                     )
+                require(
+                    sum(item.role == "target" for item in items) <= 1,
+                    path,
+                    f"tasks[{ti}].subtasks[{si}] has more than one item with role 'target'",
+                )
                 subtasks.append(
                     Subtask(
                         id=str(s["id"]),
@@ -298,6 +387,15 @@ class TaskHierarchy:
             return cls(tasks=tuple(tasks))
         except FormatError as exc:
             raise FormatError(f"{path}: {exc}") from None
+
+
+def _item_json(item: Item) -> dict[str, Any]:
+    obj: dict[str, Any] = {"id": item.id, "name": item.name}
+    if item.role is not None:
+        obj["role"] = item.role
+    if item.absent is not None:
+        obj["absent"] = item.absent.to_json()
+    return obj
 
 
 def _is_null_task(obj: dict) -> bool:

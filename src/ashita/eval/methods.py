@@ -28,6 +28,7 @@ from ashita.eval.baselines import (
     case_initial_hierarchy,
 )
 from ashita.eval.cases import BenchmarkCase, grounding_query
+from ashita.hierarchy.absence import AbsenceConfig
 from ashita.hierarchy.bottom_up import BottomUpConfig, Solver
 from ashita.hierarchy.scene_update import GroundingStrategy, SceneUpdateConfig
 from ashita.hierarchy.wordbank import WordBank
@@ -184,4 +185,19 @@ def _register_defaults() -> None:
     )
 
 
+def _register_absence_rows() -> None:
+    """Rows of issue 11's measurements: the default without refinement, without absence."""
+    register_pipeline_variant(
+        "ashita-no-refinement",
+        PipelineConfig(refinement=False),
+        "ashita (context grounding) without hierarchy refinement",
+    )
+    register_pipeline_variant(
+        "ashita-no-absence",
+        PipelineConfig(absence=AbsenceConfig(enabled=False, calibrate=False)),
+        "ashita without the absence decision and calibration (raw confidences)",
+    )
+
+
 _register_defaults()
+_register_absence_rows()

@@ -15,10 +15,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ashita.data import TaskHierarchy
 from ashita.data.io import atomic_write_bytes, atomic_write_json, atomic_write_text
 from ashita.eval.cases import BenchmarkCase
-from ashita.eval.methods import Method
+from ashita.eval.methods import Method, PipelineMethod
 from ashita.eval.metrics import (
     GroundingScores,
     TaskAnalysisScores,
@@ -50,6 +52,10 @@ class Row:
     failures: int
     seconds: float
     """Summed method wall time over the setting's cases and both modes."""
+    task_analysis_target: TaskAnalysisScores | None = None
+    """Task analysis under the target-based criterion (a subtask grounds to its target's object)."""
+    calibration: dict[str, Any] | None = None
+    """Confidence vs correctness of steps, tasks and items (`confidence_records`)."""
 
 
 @dataclass(frozen=True)
@@ -83,6 +89,21 @@ class BenchReport:
                 for r in self.rows
                 if r.task_analysis is not None
             ],
+            "task_analysis_target": [
+                {
+                    "setting": r.setting,
+                    "method": r.method,
+                    "cases": r.cases,
+                    **r.task_analysis_target.to_json(),
+                }
+                for r in self.rows
+                if r.task_analysis_target is not None
+            ],
+            "calibration": [
+                {"setting": r.setting, "method": r.method, **calibration_summary(r.calibration)}
+                for r in self.rows
+                if r.calibration is not None
+            ],
             "timing": [
                 {"setting": r.setting, "method": r.method, "seconds": r.seconds, "cases": r.cases}
                 for r in self.rows
@@ -108,7 +129,8 @@ def summarise(
     for setting in settings:
         names = [c.name for c in cases if c.setting.value == setting]
         for method in methods:
-            g_scores, t_scores = [], []
+            g_scores, t_scores, tt_scores = [], [], []
+            records = _empty_records()
             failures = 0
             seconds = 0.0
             for name in names:
@@ -140,6 +162,11 @@ def summarise(
                         score = score_task_analysis_case(predicted, case)
                         t_scores.append(score)
                         entry["task_analysis"] = score.to_json()
+                        target = score_task_analysis_case(predicted, case, use_target_only=True)
+                        tt_scores.append(target)
+                        entry["task_analysis_target"] = target.to_json()
+                    if cell.error is None and isinstance(method.predict, PipelineMethod):
+                        _add_records(records, confidence_records(predicted, case, mode))
                     entry[f"seconds_{mode.value}"] = cell.seconds
                 per_case.append(entry)
             rows.append(
@@ -151,6 +178,10 @@ def summarise(
                     cases=len(names),
                     failures=failures,
                     seconds=seconds,
+                    task_analysis_target=(
+                        TaskAnalysisScores.combine(tt_scores) if tt_scores else None
+                    ),
+                    calibration=records if any(records.values()) else None,
                 )
             )
     info = {
@@ -202,13 +233,27 @@ def markdown(report: BenchReport) -> str:
         parts.append("\n## Hierarchical task analysis (task texts only)\n")
         parts.append(
             _table(
-                ["setting", "method", *(c for c, _ in TASK_ANALYSIS_COLUMNS), "C", "I", "M"],
+                [
+                    "setting",
+                    "method",
+                    *(f"{c} strict" for c, _ in TASK_ANALYSIS_COLUMNS),
+                    *(f"{c} target" for c, _ in TASK_ANALYSIS_COLUMNS),
+                    "C",
+                    "I",
+                    "M",
+                ],
                 [
                     [
                         r.setting,
                         r.method,
                         *(
                             _pct(getattr(r.task_analysis, attr))
+                            for _, attr in TASK_ANALYSIS_COLUMNS
+                        ),
+                        *(
+                            _pct(getattr(r.task_analysis_target, attr))
+                            if r.task_analysis_target is not None
+                            else "–"
                             for _, attr in TASK_ANALYSIS_COLUMNS
                         ),
                         str(r.task_analysis.correct),
@@ -219,6 +264,12 @@ def markdown(report: BenchReport) -> str:
                 ],
             )
         )
+        parts.append(
+            "\nstrict: a subtask is correct when the objects under all its grounded items are "
+            "exactly a reference step's (the paper's criterion); target: when its target item's "
+            "object is (INTERFACES item 1). C/I/M: strict counts."
+        )
+    parts.extend(calibration_markdown(report))
     parts.append("\n## Method time (s, summed over cases and modes)\n")
     parts.append(
         _table(
@@ -295,4 +346,162 @@ def write_report(report: BenchReport, out_dir: str | os.PathLike) -> list[Path]:
     atomic_write_text(out_dir / "results.md", "# ashita bench\n\n" + markdown(report))
     atomic_write_json(out_dir / "results.json", report.to_json())
     plot(report, out_dir / "results.png")
-    return [out_dir / "results.md", out_dir / "results.json", out_dir / "results.png"]
+    written = [out_dir / "results.md", out_dir / "results.json", out_dir / "results.png"]
+    if any(r.calibration is not None for r in report.rows):
+        plot_reliability(report, out_dir / "reliability.png")
+        written.append(out_dir / "reliability.png")
+    return written
+
+
+# --------------------------------------------------------------------------------------------------
+# Calibration (issue 11.5): confidence vs correctness of steps, tasks and items
+
+CALIBRATION_LEVELS = ("steps", "tasks", "items")
+
+
+def _empty_records() -> dict[str, list[tuple[float, bool]]]:
+    return {level: [] for level in CALIBRATION_LEVELS}
+
+
+def _add_records(into: dict[str, list], more: dict[str, list]) -> None:
+    for level, values in more.items():
+        into[level].extend(values)
+
+
+def confidence_records(
+    predicted: TaskHierarchy, case: BenchmarkCase, mode: Mode
+) -> dict[str, list[tuple[float, bool]]]:
+    """(confidence, right) pairs. Grounding mode: each step's target (right: inside the step's
+    object) and each task (right: all its steps right, confidence its grounding's). Task analysis:
+    each grounded item (right: on an object of its kind). Ungrounded entities say nothing."""
+    from ashita.eval.metrics import points_in_boxes
+    from ashita.hierarchy.absence import same_kind
+
+    out = _empty_records()
+    if mode is Mode.GROUNDING:
+        score = score_grounding_case(predicted, case)
+        right = {o.step_id: o.correct for o in score.outcomes}
+        subs = {sub.id: (task, sub) for task, sub in predicted.subtasks()}
+        for ref in case.tasks:
+            for step in ref.steps:
+                pair = subs.get(step.id)
+                target = None if pair is None else pair[1].target
+                if target is not None:
+                    out["steps"].append((float(target.confidence), bool(right[step.id])))
+            pred = next((t for t in predicted.tasks if t.id == ref.id), None)
+            if pred is not None and pred.grounding is not None:
+                ok = all(right[s.id] for s in ref.steps)
+                out["tasks"].append((float(pred.grounding.confidence), bool(ok)))
+        return out
+    perceived = set(case.primitive_to_object.tolist())
+    objects = [o for o in case.objects if o.id in perceived]
+    for _, _, item in predicted.without_null_task().items():
+        g = item.grounding
+        if g is None:
+            continue
+        kind = [o for o in objects if same_kind(o.label, item.name)]
+        ok = False
+        if kind:
+            mins = np.stack([o.mins for o in kind])
+            maxs = np.stack([o.maxs for o in kind])
+            ok = bool(points_in_boxes(np.asarray(g.center), mins, maxs).any())
+        out["items"].append((float(g.confidence), ok))
+    return out
+
+
+def calibration_summary(records: dict[str, list[tuple[float, bool]]] | None) -> dict[str, Any]:
+    """Per level: count, accuracy, mean confidence, ECE (10 bins) and the reliability bins."""
+    from ashita.hierarchy.calibration import expected_calibration_error, reliability
+
+    out: dict[str, Any] = {}
+    for level in CALIBRATION_LEVELS:
+        pairs = (records or {}).get(level, [])
+        conf = [c for c, _ in pairs]
+        hit = [h for _, h in pairs]
+        out[level] = {
+            "count": len(pairs),
+            "accuracy": float(np.mean(hit)) if pairs else None,
+            "confidence": float(np.mean(conf)) if pairs else None,
+            "ece": expected_calibration_error(conf, hit),
+            "bins": reliability(conf, hit),
+        }
+    return out
+
+
+def calibration_markdown(report: BenchReport) -> list[str]:
+    rows = [r for r in report.rows if r.calibration is not None]
+    if not rows:
+        return []
+    lines = []
+    for r in rows:
+        summary = calibration_summary(r.calibration)
+        cells = []
+        for level in CALIBRATION_LEVELS:
+            s = summary[level]
+            cells += [
+                str(s["count"]),
+                _pct(s["accuracy"]),
+                _pct(s["confidence"]),
+                "–" if s["ece"] is None else f"{s['ece']:.3f}",
+            ]
+        lines.append([r.setting, r.method, *cells])
+    header = ["setting", "method"]
+    for level in CALIBRATION_LEVELS:
+        header += [f"{level} n", f"{level} acc", f"{level} conf", f"{level} ECE"]
+    return [
+        "\n## Confidence calibration (ECE, 10 bins; reliability diagram: reliability.png)\n",
+        _table(header, lines),
+        "\nsteps and tasks: grounding mode (right = the step's target object / all steps of the "
+        "task); items: task analysis (right = on an object of the item's kind).",
+    ]
+
+
+def plot_reliability(report: BenchReport, path: str | os.PathLike) -> None:
+    """Reliability diagrams: per setting (columns) and level (rows), accuracy vs confidence per method."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [r for r in report.rows if r.calibration is not None]
+    settings = list(dict.fromkeys(r.setting for r in rows))
+    fig, axes = plt.subplots(
+        len(CALIBRATION_LEVELS),
+        len(settings),
+        figsize=(4.2 * len(settings), 3.6 * len(CALIBRATION_LEVELS)),
+        squeeze=False,
+    )
+    colours = plt.get_cmap("tab10")
+    methods = list(dict.fromkeys(r.method for r in rows))
+    for i, level in enumerate(CALIBRATION_LEVELS):
+        for j, setting in enumerate(settings):
+            ax = axes[i][j]
+            ax.plot([0, 1], [0, 1], color="grey", lw=0.8, ls="--")
+            for r in rows:
+                if r.setting != setting:
+                    continue
+                s = calibration_summary(r.calibration)[level]
+                if not s["bins"]:
+                    continue
+                ece = s["ece"]
+                ax.plot(
+                    [b["confidence"] for b in s["bins"]],
+                    [b["accuracy"] for b in s["bins"]],
+                    marker="o",
+                    ms=3,
+                    color=colours(methods.index(r.method) % 10),
+                    label=f"{r.method} (ECE {ece:.3f}, n={s['count']})",
+                )
+            ax.set_xlim(0, 1)
+            ax.set_ylim(0, 1)
+            ax.set_xlabel("confidence")
+            ax.set_ylabel("accuracy")
+            ax.set_title(f"{level} ({setting})")
+            ax.legend(fontsize=6, loc="upper left")
+    fig.tight_layout()
+    buffer = io.BytesIO()
+    try:
+        fig.savefig(buffer, format="png", dpi=100)
+    finally:
+        plt.close(fig)
+    atomic_write_bytes(path, buffer.getvalue())

@@ -33,6 +33,11 @@ class RefineConfig:
     """At most this many suggestions per subtask, the most similar first."""
     new_subtasks: bool = True
     """Ask for new subtasks (False in grounding mode: only items of given subtasks are refined)."""
+    substitutes: bool = True
+    """Offer an in-scene substitute for an absent item (no mug, but a cup) when the LLM scores it
+    above r_s for the subtask."""
+    substitute_similarity: float = 0.6
+    """Least text cosine between an absent item's name and a substitute's."""
 
     def __post_init__(self) -> None:
         checks.unit_interval("item_threshold", self.item_threshold)
@@ -172,3 +177,53 @@ def _next_id(parent_id: str, kind: str, taken: Sequence[str]) -> str:
     while f"{parent_id}.{kind}{k}" in taken_set:
         k += 1
     return f"{parent_id}.{kind}{k}"
+
+
+def offer_substitutes(
+    refinement: Refinement,
+    absent: dict,
+    prims: PrimitiveSet,
+    encoder,
+    wordbank: WordBank,
+    llm: LLM,
+    config: RefineConfig,
+) -> Refinement:
+    """Add, for each absent item, an in-scene substitute the LLM accepts for its subtask; the absent
+    item records it (`Absence.substitute`) and hands it its role."""
+    from ashita.hierarchy.absence import substitute_for
+
+    if not config.substitutes or not absent:
+        return refinement
+    added = list(refinement.added_items)
+    tasks = []
+    for task in refinement.hierarchy.tasks:
+        subtasks = []
+        for sub in task.subtasks:
+            items = list(sub.items)
+            for k, item in enumerate(sub.items):
+                if item.id not in absent or (item.absent and item.absent.substitute):
+                    continue
+                names = {i.name.lower() for i in items}
+                name = substitute_for(
+                    item.name, prims, encoder, wordbank, names, config.substitute_similarity
+                )
+                if name is None:
+                    continue
+                score = ask_llm.score_items(llm, [name], sub.description).get(name, 0.0)
+                if score <= config.item_threshold:
+                    continue
+                record = replace(absent[item.id], substitute=name)
+                items[k] = replace(item, absent=record, role=None)
+                items.append(
+                    Item(
+                        id=_next_id(sub.id, "i", [i.id for i in items]),
+                        name=name,
+                        role=item.role,
+                    )
+                )
+                added.append((sub.id, name))
+            subtasks.append(replace(sub, items=tuple(items)))
+        tasks.append(replace(task, subtasks=tuple(subtasks)))
+    return replace(
+        refinement, hierarchy=TaskHierarchy(tasks=tuple(tasks)), added_items=tuple(added)
+    )

@@ -1,0 +1,450 @@
+"""Honest absence and calibrated confidence: a step applied after grounding, in every grounding mode.
+
+Grounding picks, for every item, the scene primitive that matches its name best, even when the scene
+holds nothing of the item's kind (a "pot" lands on a plant). This step looks at what the chosen
+primitive *is*, by the only evidence a real scene offers, its feature, and decides whether the item's
+kind is there:
+
+- the primitive's nearest word-bank names (the open vocabulary of ~900 household names): when one of
+  them is of the item's kind (`same_kind`, through `ashita.text.kinds` when installed, else the word
+  bank's synonym map), the item is present;
+- the *margin* between the item's similarity to the primitive and the best word-bank name's: a
+  primitive that some other household name explains much better than the item's own name is that
+  other thing. Comparing against the bank, not against a fixed similarity, makes the test relative
+  to the encoder and to the scene's features (a CLIP map and a text-embedding stand-in have very
+  different similarity scales);
+- the calibrated probability that the grounding is right (`ashita.hierarchy.calibration`).
+
+An item judged absent keeps `grounding: null` and an `absent` record (`Absence`: nearest name and
+similarity); refinement may later name an in-scene substitute. Every kept item grounding gets the
+calibrated confidence, subtasks the confidence of their target, tasks the calibrated probability that
+all their steps are right. See docs/absence-and-confidence.md.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from ashita.backends.embedding import TextEncoder
+from ashita.data import Absence, Grounding, PrimitiveSet, SceneGraph, TaskHierarchy
+from ashita.data.scene_graph import Layer, SceneNode
+from ashita.hierarchy.bottom_up import cosine_similarities
+from ashita.hierarchy.calibration import Calibration, load_calibration
+from ashita.hierarchy.top_down import SceneHierarchy
+from ashita.hierarchy.wordbank import HM3D_SYNONYMS, WordBank, match_key
+
+
+@dataclass(frozen=True)
+class AbsenceConfig:
+    """Settings of the absence decision and of confidence calibration."""
+
+    enabled: bool = True
+    """Decide absence (False keeps every grounding the grounding step made)."""
+    margin: float = 0.12
+    """An item is absent when some word-bank name of another kind is more similar to its primitive
+    than the item's own name by more than this (cosine), unless the calibrated probability says
+    the grounding is likely right anyway (`keep_probability`)."""
+    keep_probability: float = 0.5
+    """A grounding whose calibrated probability of being right is at least this is kept whatever the
+    margin says."""
+    nearest_names: int = 3
+    """Word-bank names of a primitive that count as what it is (the best and those close to it)."""
+    name_tolerance: float = 0.05
+    """A name counts among a primitive's nearest when within this cosine of its best name."""
+    alternatives: int = 10
+    """When the chosen primitive is of another kind, look at this many of the scene's primitives
+    most similar to the name for one of the item's kind, and ground the item there instead."""
+    calibrate: bool = True
+    """Replace raw confidences by calibrated probabilities (the shipped `calibration.json`)."""
+
+
+@dataclass(frozen=True)
+class Evidence:
+    """What the decision and the calibration see of one item's grounding (or best candidate)."""
+
+    item_id: str
+    name: str
+    grounded: bool
+    """The grounding step grounded the item (else the evidence is about its best primitive)."""
+    similarity: float
+    """Cosine of the item's name and its (best) primitive's feature."""
+    nearest: str
+    """Best word-bank name of that primitive."""
+    nearest_similarity: float
+    kind_match: bool
+    """One of the primitive's nearest word-bank names is of the item's kind."""
+    standout: float
+    """Best minus median similarity of the item's name over the scene's primitives."""
+    twins: int
+    """Scene primitives (other than the chosen) within 0.02 cosine of the best similarity."""
+    raw_confidence: float
+    row: int = -1
+    """Scene row of the primitive this evidence is about."""
+    alternative: Evidence | None = None
+    """When the chosen primitive is of another kind: evidence about a primitive that is of the
+    item's kind (the grounding moves there)."""
+
+    @property
+    def margin(self) -> float:
+        return self.similarity - self.nearest_similarity
+
+    def features(self) -> np.ndarray:
+        """The calibration's inputs (see `ashita.hierarchy.calibration.FEATURES`)."""
+        raw = min(max(self.raw_confidence, 1e-4), 1 - 1e-4)
+        return np.array(
+            [
+                np.log(raw / (1 - raw)),
+                self.similarity,
+                self.margin,
+                float(self.kind_match),
+                self.standout,
+                np.log1p(self.twins),
+            ]
+        )
+
+
+@dataclass(frozen=True)
+class Assessment:
+    """The scene hierarchy after the absence decision and calibration, and what it saw."""
+
+    scene: SceneHierarchy
+    absent: dict[str, Absence]
+    evidence: dict[str, Evidence] = field(default_factory=dict)
+    probability: dict[str, float] = field(default_factory=dict)
+    """Calibrated probability per grounded (before the decision) item id."""
+
+
+def _canonical(name: str) -> str:
+    key = match_key(name)
+    return match_key(HM3D_SYNONYMS.get(key, key))
+
+
+def same_kind(a: str, b: str) -> bool:
+    """Whether two names denote the same kind of object (`ashita.text.kinds` when available)."""
+    try:
+        from ashita.text import kinds  # issue 11.3; optional until it lands
+    except ImportError:
+        kinds = None
+    if kinds is not None and hasattr(kinds, "same_kind"):
+        try:
+            if kinds.same_kind(a, b):
+                return True
+        except Exception:  # noqa: BLE001 - a kinds table gap must not stop grounding
+            pass
+    return _canonical(a) == _canonical(b)
+
+
+def collect_evidence(
+    hierarchy: TaskHierarchy,
+    groundings: dict[str, Grounding],
+    prims: PrimitiveSet,
+    encoder: TextEncoder,
+    wordbank: WordBank,
+    config: AbsenceConfig,
+) -> dict[str, Evidence]:
+    """Evidence per item of the hierarchy (null task excluded), in file order."""
+    items = [(item.id, item.name) for _, _, item in hierarchy.without_null_task().items()]
+    if not items:
+        return {}
+    names = sorted({name for _, name in items})
+    sims = cosine_similarities(prims.unit_features(), encoder.encode(names))  # (N, names)
+    column = {name: k for k, name in enumerate(names)}
+    bank = wordbank.similarities(prims.features)  # (N, bank)
+    row_of = prims.index_of()
+    nearest_cache: dict[int, list[tuple[str, float]]] = {}
+
+    def nearest(row: int) -> list[tuple[str, float]]:
+        if row not in nearest_cache:
+            order = np.argsort(-bank[row], kind="stable")[: config.nearest_names]
+            nearest_cache[row] = [(wordbank.names[j], float(bank[row, j])) for j in order]
+        return nearest_cache[row]
+
+    def evidence_at(item_id: str, name: str, row: int, grounding: Grounding | None) -> Evidence:
+        s = sims[:, column[name]]
+        best = nearest(row)
+        top = best[0][1]
+        kind = any(
+            same_kind(name, bank_name)
+            for bank_name, sim in best
+            if sim >= top - config.name_tolerance
+        )
+        others = np.delete(s, row)
+        return Evidence(
+            item_id=item_id,
+            name=name,
+            grounded=grounding is not None,
+            similarity=float(s[row]),
+            nearest=best[0][0],
+            nearest_similarity=float(top),
+            kind_match=bool(kind),
+            standout=float(s[row] - np.median(s)),
+            twins=int(np.sum(others >= s[row] - 0.02)),
+            raw_confidence=float(grounding.confidence) if grounding is not None else 0.0,
+            row=row,
+        )
+
+    out: dict[str, Evidence] = {}
+    for item_id, name in items:
+        s = sims[:, column[name]]
+        grounding = groundings.get(item_id)
+        if grounding is not None and grounding.primitives:
+            rows = np.asarray([row_of[p] for p in grounding.primitives], dtype=np.int64)
+            row = int(rows[np.argmax(s[rows])])
+        else:
+            row = int(np.argmax(s))
+        ev = evidence_at(item_id, name, row, grounding)
+        if grounding is None and (ev.kind_match or ev.margin >= -config.margin):
+            ev = replace(ev, alternative=ev)  # ungrounded, yet its kind is there: ground it
+        elif not ev.kind_match and ev.margin < -config.margin and config.alternatives > 0:
+            # The chosen primitive is something else: is the kind elsewhere in the scene?
+            for alt in np.argsort(-s, kind="stable")[: config.alternatives].tolist():
+                if alt == row:
+                    continue
+                alt_ev = evidence_at(item_id, name, int(alt), grounding)
+                if alt_ev.kind_match or alt_ev.margin >= -config.margin:
+                    ev = replace(ev, alternative=alt_ev)
+                    break
+        out[item_id] = ev
+    return out
+
+
+def is_absent(evidence: Evidence, probability: float | None, config: AbsenceConfig) -> bool:
+    """The decision: nothing of the item's kind where it grounded, and another name explains it.
+
+    `probability`: the calibrated probability that the grounding is right (None uncalibrated)."""
+    if evidence.kind_match:
+        return False
+    if evidence.grounded and probability is not None and probability >= config.keep_probability:
+        return False
+    return evidence.margin < -config.margin
+
+
+def assess_groundings(
+    scene: SceneHierarchy,
+    hierarchy: TaskHierarchy,
+    prims: PrimitiveSet,
+    encoder: TextEncoder,
+    wordbank: WordBank,
+    config: AbsenceConfig | None = None,
+    calibration: Calibration | None = None,
+    strategy: str = "context",
+) -> Assessment:
+    """Decide absence, calibrate confidences and return the updated scene hierarchy.
+
+    `strategy` names the grounding mode ("context" or "paper"): their raw confidences differ in
+    meaning, so each has its own calibration.
+    """
+    config = config or AbsenceConfig()
+    evidence = collect_evidence(hierarchy, scene.groundings, prims, encoder, wordbank, config)
+    if calibration is None and config.calibrate:
+        calibration = load_calibration()
+    model = calibration.model(strategy) if calibration is not None and config.calibrate else None
+    probability = {
+        item_id: (model.item_probability(ev.features()) if model else ev.raw_confidence)
+        for item_id, ev in evidence.items()
+        if ev.grounded
+    }
+    absent: dict[str, Absence] = {}
+    moved: dict[str, Grounding] = {}
+    if config.enabled:
+        for item_id, ev in evidence.items():
+            p = probability.get(item_id, 0.0) if model is not None else None
+            if ev.grounded and not is_absent(ev, p, config):
+                continue
+            if ev.alternative is not None:
+                alt = ev.alternative
+                evidence[item_id] = alt
+                row = alt.row
+                moved[item_id] = Grounding(
+                    center=tuple(float(v) for v in prims.centers[row]),
+                    extent=tuple(float(v) for v in prims.extents[row]),
+                    radius=max(float(np.linalg.norm(prims.extents[row])), 1e-3),
+                    confidence=alt.raw_confidence,
+                    primitives=(int(prims.ids[row]),),
+                )
+                probability[item_id] = (
+                    model.item_probability(alt.features()) if model else alt.raw_confidence
+                )
+                continue
+            if is_absent(ev, p, config):
+                absent[item_id] = Absence(nearest=ev.nearest, similarity=round(ev.similarity, 4))
+    groundings = dict(scene.groundings)
+    groundings.update(moved)
+    for item_id in absent:
+        groundings.pop(item_id, None)
+    for item_id, p in probability.items():
+        if item_id in groundings:
+            groundings[item_id] = replace(groundings[item_id], confidence=float(p))
+    groundings = _parents(hierarchy, groundings, scene.groundings, model)
+    names = {item.id: item.name for _, _, item in hierarchy.items()}
+    graph = _graph(scene.graph, groundings, moved, names)
+    return Assessment(
+        scene=replace(scene, graph=graph, groundings=groundings),
+        absent=absent,
+        evidence=evidence,
+        probability=probability,
+    )
+
+
+def _parents(
+    hierarchy: TaskHierarchy,
+    groundings: dict[str, Grounding],
+    before: dict[str, Grounding],
+    model,
+) -> dict[str, Grounding]:
+    """Subtask and task groundings after the decision: dropped when nothing under them is left;
+    confidences: a subtask's is its target's, a task's the probability that all its steps are right."""
+    out = dict(groundings)
+    for task in hierarchy.tasks:
+        step_probs = []
+        for sub in task.subtasks:
+            kept = [i for i in sub.items if i.id in out]
+            if sub.id in out and not kept:
+                del out[sub.id]
+            named = sub.target_item
+            if named is not None:
+                target = out.get(named.id)
+            else:
+                grounded = [out[i.id] for i in kept]
+                target = max(grounded, key=lambda g: g.confidence) if grounded else None
+            p = target.confidence if target is not None else 0.0
+            step_probs.append(p)
+            if sub.id in out and model is not None:
+                out[sub.id] = replace(out[sub.id], confidence=float(p))
+        if task.id in out:
+            if not any(sub.id in out for sub in task.subtasks):
+                del out[task.id]
+            elif model is not None:
+                out[task.id] = replace(
+                    out[task.id], confidence=float(model.task_probability(step_probs))
+                )
+    return out
+
+
+def _graph(
+    graph: SceneGraph,
+    groundings: dict[str, Grounding],
+    moved: dict[str, Grounding],
+    names: dict[str, str],
+) -> SceneGraph:
+    """The scene graph without nodes of entities that lost their grounding, moved items' nodes over
+    their new primitive, confidences updated."""
+    dropped = {
+        n.id
+        for n in graph.nodes
+        if n.layer != Layer.PRIMITIVES and n.entity is not None and n.entity not in groundings
+    }
+    moved_node = {
+        n.entity: n.id for n in graph.nodes if n.layer == Layer.ITEMS and n.entity in moved
+    }
+    taken = {n.id for n in graph.nodes}
+    added = []
+    for entity in sorted(set(moved) - set(moved_node)):
+        node_id = next(f"i+{k}" for k in range(len(taken) + 1) if f"i+{k}" not in taken)
+        taken.add(node_id)
+        moved_node[entity] = node_id
+        g = moved[entity]
+        added.append(
+            SceneNode(
+                id=node_id,
+                layer=Layer.ITEMS,
+                name=names.get(entity, entity),
+                center=g.center,
+                extent=g.extent,
+                confidence=g.confidence,
+                entity=entity,
+            )
+        )
+    old_parent = set(moved_node.values())
+    new_parent = {
+        f"p{p}": moved_node[e] for e, g in moved.items() if e in moved_node for p in g.primitives
+    }
+    nodes = []
+    for n in graph.nodes:
+        if n.id in dropped:
+            continue
+        parent = None if n.parent in dropped else n.parent
+        if n.layer == Layer.PRIMITIVES:
+            if parent in old_parent:
+                parent = None
+            parent = new_parent.get(n.id, parent)
+        if n.entity in moved and n.layer == Layer.ITEMS:
+            n = replace(n, center=moved[n.entity].center, extent=moved[n.entity].extent)
+        conf = n.confidence
+        if n.entity is not None and n.entity in groundings:
+            # Every node of an entity carries its calibrated confidence scaled like its grounding's.
+            conf = groundings[n.entity].confidence if n.layer != Layer.PRIMITIVES else conf
+        nodes.append(replace(n, parent=parent, confidence=float(conf)))
+    nodes.extend(replace(n, confidence=groundings[n.entity].confidence) for n in added)
+    return replace(graph, nodes=tuple(nodes))
+
+
+def apply_absence(hierarchy: TaskHierarchy, absent: dict[str, Absence]) -> TaskHierarchy:
+    """The hierarchy with every absent item's record set (and its grounding cleared); a substitute
+    that refinement recorded on the item earlier is kept, other items lose stale records."""
+
+    def updated(item):
+        if item.id not in absent:
+            return replace(item, absent=None) if item.absent is not None else item
+        record = absent[item.id]
+        if record.substitute is None and item.absent is not None:
+            record = replace(record, substitute=item.absent.substitute)
+        return replace(item, grounding=None, absent=record)
+
+    return TaskHierarchy(
+        tasks=tuple(
+            replace(
+                task,
+                subtasks=tuple(
+                    replace(
+                        sub,
+                        items=tuple(updated(item) for item in sub.items),
+                    )
+                    for sub in task.subtasks
+                ),
+            )
+            for task in hierarchy.tasks
+        )
+    )
+
+
+def substitute_for(
+    name: str,
+    prims: PrimitiveSet,
+    encoder: TextEncoder,
+    wordbank: WordBank,
+    exclude: set[str],
+    min_similarity: float = 0.6,
+    min_presence: float = 0.0,
+) -> str | None:
+    """The word-bank name of an in-scene primitive closest in meaning to an absent item's name.
+
+    The scene's vocabulary is what its features say it holds: each primitive's best word-bank name,
+    where that name explains the primitive (its cosine at least `min_presence`). Among those, of
+    another kind than `name` (the kind is absent) and not in `exclude`, the name most similar to
+    `name` in text wins if at least `min_similarity`; else None.
+    """
+    from ashita.hierarchy.refine import STRUCTURE_WORDS
+
+    bank = wordbank.similarities(prims.features)
+    best = np.argmax(bank, axis=1)
+    present = sorted({int(j) for r, j in enumerate(best.tolist()) if bank[r, j] >= min_presence})
+    if not present:
+        return None
+    query = encoder.encode([name])
+    query = query / np.maximum(np.linalg.norm(query, axis=1, keepdims=True), 1e-12)
+    text_sim = (wordbank.embeddings[present] @ query[0]).astype(np.float64)
+    for k in np.argsort(-text_sim, kind="stable").tolist():
+        candidate = wordbank.names[present[k]]
+        if text_sim[k] < min_similarity:
+            return None
+        if (
+            candidate.lower() in exclude
+            or candidate in STRUCTURE_WORDS
+            or same_kind(candidate, name)
+        ):
+            continue
+        return candidate
+    return None

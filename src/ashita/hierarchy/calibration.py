@@ -1,0 +1,200 @@
+"""Calibrated confidence: logistic models from grounding evidence to the probability of being right.
+
+An item's model maps the evidence features of `ashita.hierarchy.absence.Evidence` to
+P(the item's grounding lies on the right object); a task's maps the log-probabilities of its steps to
+P(all its steps are right). The shipped parameters (`calibration.json`, one model pair per grounding
+mode) are fitted on the benchmark's dev suite by `benchmarks/calibrate.py`; `fit_logistic`,
+`expected_calibration_error` and `reliability` are the pure pieces it and the bench report use.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ashita.data.io import read_json, require
+
+CALIBRATION_FORMAT = "ashita.calibration/1"
+CALIBRATION_RESOURCE = "calibration.json"
+FEATURES = ("logit_raw", "similarity", "margin", "kind_match", "standout", "log1p_twins")
+
+
+def _sigmoid(z: np.ndarray | float) -> np.ndarray | float:
+    return 1.0 / (1.0 + np.exp(-np.clip(z, -50, 50)))
+
+
+@dataclass(frozen=True)
+class Logistic:
+    """p = sigmoid(w . x + b)."""
+
+    weights: tuple[float, ...]
+    bias: float
+
+    def __call__(self, x: np.ndarray) -> float:
+        return float(_sigmoid(float(np.dot(self.weights, x)) + self.bias))
+
+    def to_json(self) -> dict[str, Any]:
+        return {"weights": [float(w) for w in self.weights], "bias": float(self.bias)}
+
+
+@dataclass(frozen=True)
+class ModePair:
+    """The item and task models of one grounding mode."""
+
+    item: Logistic
+    task: Logistic
+
+    def item_probability(self, features: np.ndarray) -> float:
+        return self.item(features)
+
+    def task_probability(self, step_probabilities: Sequence[float]) -> float:
+        """P(all steps right) from the steps' probabilities (1 feature: their summed log)."""
+        if not step_probabilities:
+            return 0.0
+        log_all = float(np.sum(np.log(np.clip(step_probabilities, 1e-4, 1.0))))
+        return self.task(np.array([log_all]))
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Per grounding mode ("context", "paper"), its fitted models; `info` records how."""
+
+    models: dict[str, ModePair] = field(default_factory=dict)
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def model(self, strategy: str) -> ModePair | None:
+        return self.models.get(strategy)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "format": CALIBRATION_FORMAT,
+            "features": list(FEATURES),
+            "models": {
+                k: {"item": m.item.to_json(), "task": m.task.to_json()}
+                for k, m in sorted(self.models.items())
+            },
+            "info": self.info,
+        }
+
+    @classmethod
+    def from_json(cls, obj: Any, path: str | os.PathLike) -> Calibration:
+        require(isinstance(obj, dict), path, "calibration must be a JSON object")
+        require(
+            obj.get("format") == CALIBRATION_FORMAT, path, f"format must be '{CALIBRATION_FORMAT}'"
+        )
+        require(obj.get("features") == list(FEATURES), path, f"features must be {list(FEATURES)}")
+        models = {}
+        require(isinstance(obj.get("models"), dict), path, "'models' must be an object")
+        for name, pair in obj["models"].items():
+            require(isinstance(pair, dict), path, f"models.{name} must be an object")
+            parts = {}
+            for part, size in (("item", len(FEATURES)), ("task", 1)):
+                m = pair.get(part)
+                require(isinstance(m, dict), path, f"models.{name}.{part} must be an object")
+                w, b = m.get("weights"), m.get("bias")
+                require(
+                    isinstance(w, list)
+                    and len(w) == size
+                    and all(isinstance(v, (int, float)) and np.isfinite(v) for v in w)
+                    and isinstance(b, (int, float))
+                    and bool(np.isfinite(b)),
+                    path,
+                    f"models.{name}.{part} needs {size} finite weights and a finite bias",
+                )
+                parts[part] = Logistic(tuple(float(v) for v in w), float(b))
+            models[str(name)] = ModePair(item=parts["item"], task=parts["task"])
+        info = obj.get("info", {})
+        return cls(models=models, info=info if isinstance(info, dict) else {})
+
+
+_SHIPPED: Calibration | None = None
+
+
+def load_calibration(path: str | os.PathLike | None = None) -> Calibration:
+    """A calibration file, or the shipped one (empty, i.e. raw confidences, if none is shipped)."""
+    global _SHIPPED
+    if path is not None:
+        return Calibration.from_json(read_json(path), path)
+    if _SHIPPED is None:
+        resource = resources.files("ashita.hierarchy") / CALIBRATION_RESOURCE
+        if resource.is_file():
+            _SHIPPED = Calibration.from_json(
+                json.loads(resource.read_text(encoding="utf-8")), CALIBRATION_RESOURCE
+            )
+        else:
+            _SHIPPED = Calibration()
+    return _SHIPPED
+
+
+def fit_logistic(x: np.ndarray, y: np.ndarray, l2: float = 1e-2, iters: int = 100) -> Logistic:
+    """Maximum-likelihood logistic regression with a small L2 penalty (Newton's method).
+
+    x: (n, d) features, y: (n,) 0/1 outcomes. Features are standardised inside and the weights
+    mapped back, so the penalty treats them alike.
+    """
+    x = np.asarray(x, dtype=np.float64).reshape(len(y), -1)
+    y = np.asarray(y, dtype=np.float64)
+    mean, std = x.mean(axis=0), x.std(axis=0)
+    std = np.where(std > 1e-9, std, 1.0)
+    z = np.hstack([(x - mean) / std, np.ones((len(y), 1))])
+    w = np.zeros(z.shape[1])
+    penalty = np.full(z.shape[1], l2)
+    penalty[-1] = 0.0
+    for _ in range(iters):
+        p = _sigmoid(z @ w)
+        grad = z.T @ (p - y) + penalty * w
+        hess = (z * (p * (1 - p))[:, None]).T @ z + np.diag(penalty + 1e-9)
+        step = np.linalg.solve(hess, grad)
+        w -= step
+        if np.max(np.abs(step)) < 1e-8:
+            break
+    weights = w[:-1] / std
+    bias = float(w[-1] - np.sum(w[:-1] * mean / std))
+    return Logistic(tuple(float(v) for v in weights), bias)
+
+
+def reliability(
+    confidence: Sequence[float], correct: Sequence[bool], bins: int = 10
+) -> list[dict[str, float]]:
+    """Equal-width bins of confidence: per non-empty bin its count, mean confidence and accuracy."""
+    conf = np.clip(np.asarray(confidence, dtype=np.float64), 0.0, 1.0)
+    hit = np.asarray(correct, dtype=np.float64)
+    which = np.minimum((conf * bins).astype(int), bins - 1)
+    out = []
+    for b in range(bins):
+        mask = which == b
+        if mask.any():
+            out.append(
+                {
+                    "lo": b / bins,
+                    "hi": (b + 1) / bins,
+                    "count": int(mask.sum()),
+                    "confidence": float(conf[mask].mean()),
+                    "accuracy": float(hit[mask].mean()),
+                }
+            )
+    return out
+
+
+def expected_calibration_error(
+    confidence: Sequence[float], correct: Sequence[bool], bins: int = 10
+) -> float | None:
+    """ECE: the count-weighted mean |accuracy - confidence| over equal-width bins (None if empty)."""
+    rows = reliability(confidence, correct, bins)
+    total = sum(r["count"] for r in rows)
+    if total == 0:
+        return None
+    return float(sum(r["count"] * abs(r["accuracy"] - r["confidence"]) for r in rows) / total)
+
+
+def save_calibration(calibration: Calibration, path: str | os.PathLike) -> None:
+    from ashita.data.io import atomic_write_json
+
+    atomic_write_json(Path(path), calibration.to_json())
