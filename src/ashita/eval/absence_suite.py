@@ -25,10 +25,11 @@ from pathlib import Path
 import numpy as np
 
 from ashita.data import Item, PrimitiveSet, Subtask, Task, TaskHierarchy
+from ashita.eval.hm3d_vocab import HM3D_SYNONYMS
 from ashita.eval.world import SceneObject, Setting, generate_house, make_tasks, perceive
 from ashita.hierarchy.absence import same_kind
-from ashita.hierarchy.refine import STRUCTURE_WORDS
-from ashita.hierarchy.wordbank import HM3D_SYNONYMS, load_wordbank, match_key
+from ashita.hierarchy.wordbank import load_wordbank
+from ashita.text.vocab import STRUCTURE_WORDS, match_key
 
 
 @dataclass(frozen=True, eq=False)

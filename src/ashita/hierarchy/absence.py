@@ -33,7 +33,8 @@ from ashita.data.scene_graph import Layer, SceneNode
 from ashita.hierarchy.bottom_up import cosine_similarities
 from ashita.hierarchy.calibration import Calibration, load_calibration
 from ashita.hierarchy.top_down import SceneHierarchy
-from ashita.hierarchy.wordbank import HM3D_SYNONYMS, WordBank, match_key
+from ashita.hierarchy.wordbank import WordBank
+from ashita.text.vocab import STRUCTURE_WORDS, match_key
 
 
 @dataclass(frozen=True)
@@ -117,6 +118,9 @@ class Assessment:
 
 
 def _canonical(name: str) -> str:
+    # Fallback until `ashita.text.kinds` is installed: the HM3D label -> bank name synonym map.
+    from ashita.eval.hm3d_vocab import HM3D_SYNONYMS
+
     key = match_key(name)
     return match_key(HM3D_SYNONYMS.get(key, key))
 
@@ -426,8 +430,6 @@ def substitute_for(
     another kind than `name` (the kind is absent) and not in `exclude`, the name most similar to
     `name` in text wins if at least `min_similarity`; else None.
     """
-    from ashita.hierarchy.refine import STRUCTURE_WORDS
-
     bank = wordbank.similarities(prims.features)
     best = np.argmax(bank, axis=1)
     present = sorted({int(j) for r, j in enumerate(best.tolist()) if bank[r, j] >= min_presence})
