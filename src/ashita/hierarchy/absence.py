@@ -47,9 +47,9 @@ class AbsenceConfig:
     """An item is absent when some word-bank name of another kind is more similar to its primitive
     than the item's own name by more than this (cosine), unless the calibrated probability says
     the grounding is likely right anyway (`keep_probability`)."""
-    keep_probability: float = 0.5
+    keep_probability: float = 1.0
     """A grounding whose calibrated probability of being right is at least this is kept whatever the
-    margin says."""
+    margin says (1.0, the default: the margin alone decides, as when the calibration was fitted)."""
     nearest_names: int = 3
     """Word-bank names of a primitive that count as what it is (the best and those close to it)."""
     name_tolerance: float = 0.05

@@ -76,6 +76,12 @@ def _nodes_by_entity(layout: ViewLayout) -> dict[str, list[str]]:
     return found
 
 
+def _item_entry(entry: Any, item: Any) -> dict[str, Any]:
+    out = entry("item", item.id, item.name, item.grounding, [])
+    out["absent"] = None if item.absent is None else item.absent.to_json()
+    return out
+
+
 def hierarchy_tree(hierarchy: TaskHierarchy, layout: ViewLayout) -> list[dict[str, Any]]:
     """Task -> subtasks -> items of the hierarchy (null task left out), each with its drawn nodes."""
     nodes = _nodes_by_entity(layout)
@@ -104,7 +110,7 @@ def hierarchy_tree(hierarchy: TaskHierarchy, layout: ViewLayout) -> list[dict[st
                     sub.id,
                     sub.description,
                     sub.grounding,
-                    [entry("item", item.id, item.name, item.grounding, []) for item in sub.items],
+                    [_item_entry(entry, item) for item in sub.items],
                 )
                 for sub in task.subtasks
             ],

@@ -494,7 +494,14 @@
       var conf = document.createElement("span");
       conf.className = "conf";
       conf.textContent = t.confidence === null ? "" : fmt(t.confidence);
-      conf.title = "grounding confidence";
+      conf.title = "grounding confidence (probability that it is right)";
+      if (t.absent) {
+        li.className += " absent";
+        dot.title = "absent: the scene holds nothing of this kind";
+        conf.textContent = "absent";
+        conf.title = "nearest: " + t.absent.nearest + " (" + fmt(t.absent.similarity) + ")" +
+          (t.absent.substitute ? " · substitute: " + t.absent.substitute : "");
+      }
       entry.appendChild(dot);
       entry.appendChild(text);
       entry.appendChild(conf);
@@ -506,7 +513,7 @@
         if (t.entity && !entries[t.entity]) entries[t.entity] = entry;
       } else {
         entry.classList.add("nonode");
-        entry.title = t.entity + " · not in the scene graph";
+        entry.title = t.entity + (t.absent ? " · absent, " + conf.title : " · not in the scene graph");
       }
       li.appendChild(entry);
       if (t.children && t.children.length) li.appendChild(buildTree(t.children));
