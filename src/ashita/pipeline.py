@@ -21,6 +21,7 @@ from ashita.backends.llm import LLM
 from ashita.data import PrimitiveSet, TaskHierarchy
 from ashita.errors import AshitaError
 from ashita.hierarchy.absence import AbsenceConfig, Assessment, apply_absence, assess_groundings
+from ashita.hierarchy.references import bind_back_references
 from ashita.hierarchy.refine import (
     RefineConfig,
     Refinement,
@@ -30,7 +31,11 @@ from ashita.hierarchy.refine import (
     refine_hierarchy,
     suggest_items,
 )
-from ashita.hierarchy.scene_update import SceneUpdateConfig, scene_hierarchy_update
+from ashita.hierarchy.scene_update import (
+    GroundingStrategy,
+    SceneUpdateConfig,
+    scene_hierarchy_update,
+)
 from ashita.hierarchy.spatial import apply_groundings, item_spatial_priors
 from ashita.hierarchy.top_down import SceneHierarchy
 from ashita.hierarchy.wordbank import WordBank
@@ -122,6 +127,9 @@ def run_pipeline(
         raise AshitaError(f"iterations must be at least 1, got {config.iterations}")
     if mode is Mode.GROUNDING:
         hierarchy = complete_items(hierarchy, llm)
+        if config.scene.grounding is GroundingStrategy.CONTEXT and config.scene.context.coreference:
+            # "pick it up": the step's item is its antecedent's (issue 13, hierarchy.references)
+            hierarchy = bind_back_references(hierarchy)
     refine_config = config.refine
     if mode is Mode.GROUNDING:
         refine_config = replace(refine_config, new_subtasks=False)

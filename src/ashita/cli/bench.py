@@ -35,6 +35,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "--quick", action="store_true", help="the quick suite (3 houses x 2 settings)"
     )
     parser.add_argument(
+        "--suite",
+        choices=["standard", "relational", "relational-dev"],
+        default="standard",
+        help="standard procedural suite (default), or the relational tasks of issue 13: "
+        "'relational' (reported houses) or 'relational-dev' (dev houses, the only ones to tune on); "
+        "--quick applies to the standard suite only",
+    )
+    parser.add_argument(
         "--out", type=Path, default=Path("bench-out"), metavar="DIR", help="default ./bench-out"
     )
     parser.add_argument(
@@ -96,7 +104,7 @@ def _modes(text: str) -> tuple[Mode, ...]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ashita.eval.cases import build_suite, write_suite
+    from ashita.eval.cases import build_relational_suite, build_suite, write_suite
     from ashita.eval.methods import METHODS, select_methods
     from ashita.eval.report import markdown, summarise, write_report
     from ashita.eval.runner import Executor, ModelSpec, run_grid
@@ -115,7 +123,13 @@ def run(args: argparse.Namespace) -> int:
     # the cache stays (resume state); the report is a new set: its manifest goes first, comes last
     (out / MANIFEST).unlink(missing_ok=True)
     start = time.perf_counter()
-    cases = build_suite(quick=args.quick, encoder_spec=args.encoder, seed=args.seed)
+    suite = getattr(args, "suite", "standard")
+    if suite == "standard":
+        cases = build_suite(quick=args.quick, encoder_spec=args.encoder, seed=args.seed)
+    else:
+        cases = build_relational_suite(
+            dev=suite == "relational-dev", encoder_spec=args.encoder, seed=args.seed
+        )
     write_suite(cases, out / "cases")
     llm_cache = args.llm_cache
     if llm_cache is None and args.llm != "offline":
@@ -139,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.quiet and sys.stderr.isatty(),
     )
     meta = {
-        "suite": "quick" if args.quick else "full",
+        "suite": ("quick" if args.quick else "full") if suite == "standard" else suite,
         "seed": args.seed,
         "cases": [c.name for c in cases],
         "llm": args.llm,

@@ -394,6 +394,7 @@ def _task_from_json(t: Any, path: Path, k: int) -> TaskCase:
                 target_object_id=int(s["target_object_id"]),
                 target_label=str(s["target_label"]),
                 has_twin=bool(s["has_twin"]),
+                reference=str(s.get("reference", "")),
             )
         )
     return TaskCase(
@@ -439,3 +440,74 @@ def grounding_query(case: BenchmarkCase) -> GroundingQuery:
 def task_texts(case: BenchmarkCase) -> list[tuple[str, str]]:
     """(task id, task text) pairs: the only input of task-analysis evaluation."""
     return [(task.id, task.text) for task in case.tasks]
+
+
+# --------------------------------------------------------------------------------------------------
+# The relational suite (issue 13)
+
+
+@dataclass(frozen=True)
+class RelationalSuiteConfig:
+    """Size of the relational suite (`eval.world_relational`); dev and reported houses differ."""
+
+    dev_houses: int = 3
+    """Houses of the dev suite (tune here only)."""
+    report_houses: int = 6
+    """Houses of the reported suite."""
+    tasks_per_house: int = 6
+    """Relational tasks drawn per house (5 to 13 steps each)."""
+    settings: tuple[Setting, ...] = (Setting.GT, Setting.REALISTIC)
+    """Perception settings; every house appears once per setting, with the same tasks."""
+    perception: PerceptionConfig = field(default_factory=PerceptionConfig)
+    """Noise model of the realistic setting."""
+
+
+def build_relational_suite(
+    dev: bool = False,
+    encoder_spec: str = DEFAULT_ENCODER,
+    seed: int = 0,
+    config: RelationalSuiteConfig = RelationalSuiteConfig(),
+) -> list[BenchmarkCase]:
+    """The relational suite: twin-heavy houses x settings with relational tasks (names `rel-...`)."""
+    from ashita.eval.world_relational import (
+        RELATIONAL_DEV_SALT,
+        RELATIONAL_REPORT_SALT,
+        make_relational_tasks,
+        relational_house_config,
+    )
+
+    encoder = make_encoder(encoder_spec)
+    salt = RELATIONAL_DEV_SALT if dev else RELATIONAL_REPORT_SALT
+    n_houses = config.dev_houses if dev else config.report_houses
+    house_config = relational_house_config()
+    cases: list[BenchmarkCase] = []
+    for index in range(n_houses):
+        house_seed = int(np.random.SeedSequence([seed, salt, index]).generate_state(1)[0])
+        name = f"rel{'dev' if dev else ''}{index:02d}"
+        house = generate_house(house_seed, house_config, name=name)
+        tasks = make_relational_tasks(
+            house, np.random.default_rng([house_seed, 1]), config.tasks_per_house
+        )
+        for setting in config.settings:
+            setting = Setting(setting)
+            prims, prim_to_obj = perceive(
+                house,
+                setting,
+                encoder,
+                np.random.default_rng([house_seed, 2, list(Setting).index(setting)]),
+                config.perception,
+            )
+            cases.append(
+                BenchmarkCase(
+                    name=f"{name}-{setting.value}",
+                    setting=setting,
+                    primitives=prims,
+                    primitive_to_object=prim_to_obj,
+                    objects=house.objects,
+                    tasks=tasks,
+                    rooms=house.rooms,
+                    house=name,
+                    twin_heavy=True,
+                )
+            )
+    return cases

@@ -199,5 +199,33 @@ def _register_absence_rows() -> None:
     )
 
 
+def _register_relational() -> None:
+    """Rows of issue 13: the context mode before relations and coreference, and the object picker."""
+    from ashita.eval.object_picker import LLMObjectPicker
+    from ashita.hierarchy.context import ContextConfig
+
+    previous = SceneUpdateConfig(
+        context=ContextConfig(coreference=False, relations=False, distinct_twins=True)
+    )
+    register_pipeline_variant(
+        "ashita-context-v1",
+        PipelineConfig(scene=previous),
+        "ablation of ashita: context grounding before issue 13 (no relations or coreference; "
+        "same-named items of a task take distinct instances)",
+    )
+    picker = LLMObjectPicker()
+    register_method(
+        Method(
+            "llm-object-picker",
+            "baseline: rooms, labels and positions of a flat object map to the LLM, "
+            "which picks one object per step (the paper's Hydra + GPT set-up)",
+            picker,
+            picker.config.to_json(),
+            "baseline",
+        )
+    )
+
+
 _register_defaults()
 _register_absence_rows()
+_register_relational()

@@ -44,6 +44,7 @@ import numpy as np
 
 from ashita.data.hierarchy import NULL_TASK_ID, Subtask, Task, TaskHierarchy
 from ashita.eval.world import NO_OBJECT, SceneObject, TaskCase
+from ashita.eval.world_relational import NON_RELATIONAL_KINDS
 
 _EPS = 1e-9
 
@@ -94,6 +95,9 @@ class StepOutcome:
     correct: bool
     target_perceived: bool
     predicted_center: tuple[float, float, float] | None = None
+    relational: bool = False
+    """The step's text picks its target by a relation, a back-reference or "the other"
+    (`eval.world_relational`)."""
 
 
 @dataclass(frozen=True)
@@ -112,6 +116,9 @@ class GroundingScores:
     """Steps with no predicted subtask or no target box (counted wrong)."""
     unperceived: int
     """Steps whose target object has no primitive (counted like any other step)."""
+    relational_steps: int = 0
+    """Steps of relational tasks whose text picks the target by a relation or a reference back."""
+    relational_correct: int = 0
     outcomes: tuple[StepOutcome, ...] = ()
 
     @property
@@ -130,6 +137,10 @@ class GroundingScores:
     def s_acc_unique(self) -> float | None:
         return _rate(self.unique_correct, self.unique_steps)
 
+    @property
+    def s_acc_relational(self) -> float | None:
+        return _rate(self.relational_correct, self.relational_steps)
+
     @classmethod
     def combine(cls, scores: Iterable[GroundingScores]) -> GroundingScores:
         """Sum the counts of several cases (micro average)."""
@@ -146,6 +157,7 @@ class GroundingScores:
                 "t_acc",
                 "s_acc_twin",
                 "s_acc_unique",
+                "s_acc_relational",
             )
         }
         return out
@@ -197,6 +209,7 @@ def score_grounding(
                     correct=correct,
                     target_perceived=step.target_object_id not in missing,
                     predicted_center=center,
+                    relational=step.reference not in NON_RELATIONAL_KINDS,
                 )
             )
         tasks_correct += bool(task.steps) and all_correct
@@ -213,6 +226,8 @@ def score_grounding(
         unique_correct=sum(o.correct for o in unique),
         unpredicted=sum(not o.predicted for o in outcomes),
         unperceived=sum(not o.target_perceived for o in outcomes),
+        relational_steps=sum(o.relational for o in outcomes),
+        relational_correct=sum(o.relational and o.correct for o in outcomes),
         outcomes=tuple(outcomes),
     )
 

@@ -36,6 +36,7 @@ GROUNDING_COLUMNS = (
     ("t-acc", "t_acc"),
     ("s-acc twin", "s_acc_twin"),
     ("s-acc non-twin", "s_acc_unique"),
+    ("relational steps", "s_acc_relational"),
 )
 TASK_ANALYSIS_COLUMNS = (("s-rec", "s_rec"), ("s-prec", "s_prec"), ("t-acc", "t_acc"))
 

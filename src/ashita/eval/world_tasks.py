@@ -36,15 +36,21 @@ class ReferenceStep:
     has_twin: bool
     """Another object with the same label exists in another room (in the SG3D loader, where rooms are
     unknown: anywhere else in the scene)."""
+    reference: str = ""
+    """How the text picks the target in relational tasks (`eval.world_relational`: support, near,
+    pronoun, ...); "" for the other tasks (and then absent from the file)."""
 
     def to_json(self) -> dict[str, Any]:
-        return {
+        out: dict[str, Any] = {
             "id": self.id,
             "text": self.text,
             "target_object_id": self.target_object_id,
             "target_label": self.target_label,
             "has_twin": self.has_twin,
         }
+        if self.reference:
+            out["reference"] = self.reference
+        return out
 
 
 @dataclass(frozen=True)

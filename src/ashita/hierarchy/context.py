@@ -27,7 +27,7 @@ hangs under its own subtask's node and that under its task's node.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy import sparse
@@ -37,6 +37,7 @@ from ashita import checks
 from ashita.data import PrimitiveSet
 from ashita.hierarchy.bottom_up import BottomUp
 from ashita.hierarchy.entities import EntityIndex
+from ashita.hierarchy.references import Reference
 from ashita.hierarchy.top_down import Node
 from ashita.text.vocab import normalise_name as name_key
 
@@ -71,7 +72,22 @@ class ContextConfig:
     pull its items towards the furniture that marks such a room (`rooms.json`)."""
     distinct_twins: bool = True
     """Items of one task with the same name (two steps each needing "a plant") take different
-    instances while there are enough: a task names an object twice for two objects."""
+    instances while there are enough: a task names an object twice for two objects. With
+    `coreference` this applies only to same-named items that the step texts do not tie (different
+    words that the LLM gave one name); without it, to all (the rule before issue 13)."""
+    coreference: bool = True
+    """Items of one task that its steps name with the same head noun, or refer back to ("it",
+    "there", "back to the desk"), take ONE instance; "the other / another / a second X" takes
+    another instance (`hierarchy.relational`)."""
+    relations: bool = True
+    """Use the relations of a step's text to landmarks ("the lamp on the nightstand"), its
+    superlatives ("the nearest bin") and left/right/behind frames (`hierarchy.references`,
+    `hierarchy.predicates`); needs the scene's text encoder to find landmarks."""
+    relation_weight: float = 1.0
+    """Weight of the relation and superlative log-degrees against the instance log-probabilities."""
+    landmark_floor: float = 0.9
+    """Landmark candidates: primitives at least this fraction as similar to the landmark's name as
+    the most similar primitive of the scene."""
 
     def __post_init__(self) -> None:
         checks.positive("sigma", self.sigma, checks.MAX_METRES)
@@ -319,6 +335,10 @@ def ground_in_context(
     scale = 2 * config.sigma**2
     names = [name_key(n) for n in index.item_names]
     null = index.is_null_item()
+    references = step_references(index) if (config.coreference or config.relations) else {}
+    landmarks = (
+        LandmarkFinder(prims, encoder, config) if config.relations and encoder is not None else None
+    )
     rows: dict[str, tuple[int, ...]] = {}
     confidence: dict[str, float] = {}
     for task in range(len(index.task_ids)):
@@ -348,13 +368,139 @@ def ground_in_context(
             groups.append(sorted(set(names)).index(names[j]))
         if not options:
             continue
-        picks, _ = choose_instances(unary, positions, config, groups)
-        posteriors = choice_posteriors(unary, positions, picks, config)
+        if config.coreference or config.relations:
+            picks, posteriors = relational_choice(
+                options, unary, positions, prims, index, references, landmarks, config
+            )
+        else:
+            picks, _ = choose_instances(unary, positions, config, groups)
+            posteriors = choice_posteriors(unary, positions, picks, config)
         for (j, found, _), k, posterior in zip(options, picks, posteriors, strict=True):
             rows[index.item_ids[j]] = found[k].rows
             belief = float(relevance[list(found[k].rows), j].max())
             confidence[index.item_ids[j]] = posterior * belief
+    if config.relations and references:
+        prefer_heads(index, references, confidence)
     return ContextChoice(rows=rows, confidence=confidence)
+
+
+def prefer_heads(
+    index: EntityIndex, references: dict[str, Reference], confidence: dict[str, float]
+) -> None:
+    """Make the item a step's text names as its head the step's most confident item.
+
+    A subtask's target is its most confident grounded item; an item that refinement added ("glass"
+    for "leave it on the dining table") or a landmark must not outrank the head. Other items keep
+    their confidence but are capped just below the head's.
+    """
+    from ashita.hierarchy.relational import head_noun
+
+    by_subtask: dict[int, list[int]] = {}
+    for j, item_id in enumerate(index.item_ids):
+        if item_id in confidence:
+            by_subtask.setdefault(int(index.item_subtask[j]), []).append(j)
+    for sub, members in by_subtask.items():
+        ref = references.get(index.subtask_ids[sub])
+        noun = head_noun(ref)
+        if noun is None or len(members) < 2:
+            continue
+        heads = [j for j in members if name_key(index.item_names[j]).split()[-1] == noun]
+        if not heads or len(heads) == len(members):
+            continue
+        top = max(confidence[index.item_ids[j]] for j in heads)
+        for j in members:
+            if j not in heads:
+                item_id = index.item_ids[j]
+                confidence[item_id] = min(confidence[item_id], 0.999 * top)
+
+
+def step_references(index: EntityIndex) -> dict[str, Reference]:
+    """Subtask id -> the parsed reference of its description (vocabulary: word bank + item names)."""
+    from ashita.hierarchy.references import default_vocabulary, parse_reference
+
+    vocab = default_vocabulary().add(n for n in index.item_names)
+    return {
+        sub.id: parse_reference(sub.description, vocab)
+        for task in index.hierarchy.tasks
+        for sub in task.subtasks
+    }
+
+
+class LandmarkFinder:
+    """Landmark instances by name: primitives similar to the name, grouped like items' instances."""
+
+    def __init__(self, prims: PrimitiveSet, encoder, config: ContextConfig):
+        self.prims, self.encoder, self.config = prims, encoder, config
+        self.unit = prims.unit_features()
+        self.cache: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray] | None] = {}
+
+    def __call__(self, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        if name not in self.cache:
+            self.cache[name] = self._find(name)
+        return self.cache[name]
+
+    def _find(self, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        if not name:
+            return None
+        emb = np.asarray(self.encoder.encode([name]), dtype=np.float64)[0]
+        emb = emb / max(float(np.linalg.norm(emb)), 1e-12)
+        sims = self.unit @ emb
+        best = float(sims.max())
+        if best <= 0:
+            return None
+        rows = np.flatnonzero(sims >= self.config.landmark_floor * best)
+        found = instances(rows, self.prims, sims, self.config)
+        mins = np.stack([self.prims.mins[list(f.rows)].min(axis=0) for f in found])
+        maxs = np.stack([self.prims.maxs[list(f.rows)].max(axis=0) for f in found])
+        logits = np.asarray([f.similarity for f in found]) / self.config.temperature
+        log_p = logits - logits.max() - np.log(np.sum(np.exp(logits - logits.max())))
+        return mins, maxs, log_p
+
+
+def relational_choice(options, unary, positions, prims, index, references, landmarks, config):
+    """Picks and posteriors of one task's items with coreference and relations (`relational`)."""
+    from ashita.hierarchy.relational import (
+        ItemSlot,
+        choose_with_relations,
+        is_head_item,
+        relation_terms,
+    )
+
+    task_subtasks: list[str] = []
+    slots = []
+    for (j, found, _), u, pos in zip(options, unary, positions, strict=True):
+        sub_id = index.subtask_ids[index.item_subtask[j]]
+        if sub_id not in task_subtasks:
+            task_subtasks.append(sub_id)
+        ref = references.get(sub_id)
+        mins = np.stack([prims.mins[list(f.rows)].min(axis=0) for f in found])
+        maxs = np.stack([prims.maxs[list(f.rows)].max(axis=0) for f in found])
+        slot = ItemSlot(
+            step=int(index.item_subtask[j]),
+            name=index.item_names[j],
+            unary=u,
+            positions=pos,
+            mins=mins,
+            maxs=maxs,
+            reference=ref,
+            is_head=is_head_item(index.item_names[j], ref),
+        )
+        if not config.coreference:
+            slot.reference = None if ref is None else replace(ref, other=False)
+        if config.relations and landmarks is not None:
+            slot.relation_term, slot.viewed = relation_terms(slot, landmarks)
+        elif not config.relations and slot.reference is not None:
+            slot.reference = replace(slot.reference, superlative=None, relations=())
+        slots.append(slot)
+    return choose_with_relations(
+        slots,
+        config.sigma,
+        config.cap,
+        config.refine_steps,
+        coreference=config.coreference,
+        distinct_twins=config.distinct_twins,
+        weight=config.relation_weight,
+    )
 
 
 def context_nodes(index: EntityIndex, bu: BottomUp, choice: ContextChoice) -> list[Node]:

@@ -217,6 +217,7 @@ class OfflineReasoner:
             "new_subtasks": self._new_subtasks,
             "items_for_subtask": self._items_for_subtask,
             "ground_objects": self._ground_objects,
+            "pick_objects": self._pick_objects,  # issue 13 baseline, in eval.object_picker
         }
         handler = handlers.get(query.name)
         if handler is None:
@@ -383,6 +384,11 @@ class OfflineReasoner:
             score = score + 0.2 * self.activity_scores(task)[self._act_of_subtask]
         best = int(np.argmax(score))
         return {"items": [self._subtasks[best].items[0]]}
+
+    def _pick_objects(self, fields: dict) -> dict:
+        from ashita.eval.object_picker import offline_picks
+
+        return {"object_ids": offline_picks(self, fields)}
 
     def _ground_objects(self, fields: dict) -> dict:
         cfg = self.config

@@ -19,6 +19,7 @@ QUESTIONS = (
     "new_subtasks",
     "items_for_subtask",
     "ground_objects",
+    "pick_objects",
 )
 
 DEFAULT_EXAMPLE: dict = {
@@ -141,6 +142,9 @@ def build_query(name: str, fields: dict[str, Any]) -> Query:
         ]
         render = {"task": fields["task"], "objects": "\n".join(lines)}
         schema = grounding_schema([o["id"] for o in fields["objects"]])
+    elif name == "pick_objects":
+        render = pick_objects_render(fields)
+        schema = picks_schema([o["id"] for o in fields["objects"]], len(fields["steps"]))
     else:
         raise ValueError(f"unknown question '{name}' (known: {', '.join(QUESTIONS)})")
     return Query(name=name, prompt=load_prompt(name).format(**render), schema=schema, fields=fields)
@@ -251,3 +255,71 @@ def _text(value: object, what: str) -> str:
 
 def _unique(values) -> list[str]:
     return [v for v in dict.fromkeys(values) if v]
+
+
+# --------------------------------------------------------------------------------------------------
+# Object picker baseline (issue 13): one object per given step, from rooms, labels and positions
+
+
+def picks_schema(object_ids: Sequence[int], n_steps: int) -> dict:
+    """Schema of {"object_ids": [id, ...]} with exactly `n_steps` ids among `object_ids`."""
+    return {
+        "type": "object",
+        "properties": {
+            "object_ids": {
+                "type": "array",
+                "minItems": n_steps,
+                "maxItems": n_steps,
+                "items": {"type": "integer", "enum": sorted(object_ids)},
+            }
+        },
+        "required": ["object_ids"],
+    }
+
+
+def pick_objects_render(fields: dict) -> dict:
+    rooms = "\n".join(
+        f"{r['id']}: {r['name']}, ({r['min'][0]:.1f}, {r['min'][1]:.1f}) to "
+        f"({r['max'][0]:.1f}, {r['max'][1]:.1f})"
+        for r in fields["rooms"]
+    )
+    objects = "\n".join(
+        f"{o['id']}: {o['label']}, {o.get('room') or 'no room'}, ({o['center'][0]:.2f}, "
+        f"{o['center'][1]:.2f}, {o['center'][2]:.2f})"
+        for o in fields["objects"]
+    )
+    steps = "\n".join(f"{k + 1}. {s}" for k, s in enumerate(fields["steps"]))
+    return {
+        "rooms": rooms or "(none known)",
+        "objects": objects,
+        "task": fields["task"],
+        "steps": steps,
+    }
+
+
+def pick_objects(
+    llm: LLM,
+    task: str,
+    steps: Sequence[str],
+    objects: Sequence[dict],
+    rooms: Sequence[dict] = (),
+    *,
+    retries: int = 2,
+) -> list[int]:
+    """The object id each step of `task` acts on (baseline "LLM object picker").
+
+    `objects`: [{"id": int, "label": str, "room": str | None, "center": [x, y, z]}];
+    `rooms`: [{"id": str, "name": str, "min": [x, y], "max": [x, y]}].
+    """
+    if not objects or not steps:
+        return []
+    if len({o["id"] for o in objects}) != len(objects):
+        raise FormatError("objects: ids must be unique")
+    fields = {
+        "task": _text(task, "task"),
+        "steps": [_text(s, "step") for s in steps],
+        "objects": [dict(o) for o in objects],
+        "rooms": [dict(r) for r in rooms],
+    }
+    value = ask(llm, build_query("pick_objects", fields), retries=retries)
+    return [int(i) for i in value["object_ids"]]
