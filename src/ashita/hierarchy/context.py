@@ -99,6 +99,8 @@ class ContextConfig:
         checks.integer("global_candidates", self.global_candidates, 0, 1_000_000)
         checks.finite("step_room_weight", self.step_room_weight, 0.0, 1e6)
         checks.integer("refine_steps", self.refine_steps, 0, 10_000)
+        checks.finite("relation_weight", self.relation_weight, 0.0, 1e6)
+        checks.unit_interval("landmark_floor", self.landmark_floor)
 
 
 @dataclass(frozen=True)
