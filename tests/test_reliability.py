@@ -116,7 +116,9 @@ def test_zero_byte_and_malformed_features_files(tmp_path, scene_dir, capsys):
     header = b"{'descr': '<f4', 'fortran_order': False, 'shape': (1000000000, 256), }"
     header += b" " * (118 - len(header)) + b"\n"
     (scene_dir / "features.npy").write_bytes(b"\x93NUMPY\x01\x00v\x00" + header + b"\0" * 64)
-    assert "not a readable .npy array" in error_of(ground_argv(scene_dir, tmp_path), capsys)
+    assert "the header says shape (1000000000, 256)" in error_of(
+        ground_argv(scene_dir, tmp_path), capsys
+    )
 
 
 def test_deep_nesting_nan_and_huge_json_are_refused(tmp_path):

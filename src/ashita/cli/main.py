@@ -56,6 +56,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         # `ashita ... | head`: the reader left; say nothing (stdout is gone) and stop quietly.
         _silence_stdout()
         return 141
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM while starting up (imports, parsing)
+        print("ashita: interrupted", file=sys.stderr)
+        return 130
     finally:
         restore()
 

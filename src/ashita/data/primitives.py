@@ -178,11 +178,13 @@ def read_features(features_path: Path, n: int) -> np.ndarray:
         features_path,
         f"{size} bytes, more than the {MAX_FEATURES_BYTES} a features file may have",
     )
+    shape, dtype = _npy_header(features_path, size)
+    require(len(shape) == 2, features_path, f"features must be 2-D (N x D), got shape {shape}")
+    require(dtype == np.float32, features_path, f"dtype is {dtype}, expected float32")
     try:
-        # a memory map reads only the header: shape and dtype are checked against the file size
-        # before any data is read, so a header claiming 10^12 rows allocates nothing
+        # a memory map: nothing is read into memory before shape and size agree
         mapped = np.load(features_path, mmap_mode="r", allow_pickle=False)
-    except (ValueError, OSError, EOFError, TypeError) as exc:
+    except (ValueError, OSError, EOFError, TypeError, OverflowError) as exc:
         reason = " ".join(str(exc).split())[:200]
         raise FormatError(f"{features_path}: not a readable .npy array ({reason})") from None
     require(
@@ -202,6 +204,32 @@ def read_features(features_path: Path, n: int) -> np.ndarray:
         f"feature dimension {mapped.shape[1]} is outside 1..100000",
     )
     return np.array(mapped, dtype=np.float32)
+
+
+def _npy_header(path: Path, size: int) -> tuple[tuple[int, ...], np.dtype]:
+    """Shape and dtype from a .npy header, checked against the file size (a header may claim
+    any shape: 10^12 rows must not reach a memory map or an allocation)."""
+    from numpy.lib import format as npy
+
+    try:
+        with open(path, "rb") as handle:
+            version = npy.read_magic(handle)
+            if version == (1, 0):
+                shape, fortran, dtype = npy.read_array_header_1_0(handle)
+            else:
+                shape, fortran, dtype = npy.read_array_header_2_0(handle)
+            offset = handle.tell()
+    except (ValueError, OSError, EOFError, TypeError, SyntaxError) as exc:
+        reason = " ".join(str(exc).split())[:200]
+        raise FormatError(f"{path}: not a readable .npy array ({reason})") from None
+    require(all(isinstance(d, int) and 0 <= d < 2**40 for d in shape), path, f"bad shape {shape}")
+    expected = int(np.prod(shape, dtype=object)) * dtype.itemsize + offset
+    require(
+        expected == size,
+        path,
+        f"the header says shape {shape} ({expected} bytes) but the file has {size} bytes",
+    )
+    return tuple(shape), dtype
 
 
 def load_scene(scene_dir: str | os.PathLike, allow_outside: bool | None = None) -> PrimitiveSet:

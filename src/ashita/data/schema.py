@@ -94,6 +94,13 @@ def _message(error) -> str:
     if kind == "required":
         missing = [key for key in error.validator_value if key not in error.instance]
         return f"{where} lacks {missing[0]!r}" if missing else error.message
+    exact = error.schema.get("minItems") == error.schema.get("maxItems")
+    if kind in ("minItems", "maxItems") and exact and isinstance(error.instance, list):
+        numbers = all(isinstance(v, (int, float)) for v in error.instance)
+        return (
+            f"{where} must have {error.validator_value} {'numbers' if numbers else 'entries'}, "
+            f"got {len(error.instance)}"
+        )
     if kind in ("minItems", "maxItems", "minLength", "maxLength"):
         size = len(error.instance)
         return f"{where} has {size} {'entries' if 'Items' in kind else 'characters'} ({kind} {error.validator_value})"

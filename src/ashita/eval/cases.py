@@ -251,6 +251,7 @@ def load_case(directory: str | os.PathLike) -> BenchmarkCase:
     )
     for key in ("name", "setting", "objects", "tasks", "primitive_to_object"):
         require(key in obj, path, f"missing '{key}'")
+    check_document(obj, "bench_tasks", path)
     require(
         obj.get("encoder", prims.encoder) == prims.encoder,
         path,
@@ -276,7 +277,6 @@ def load_case(directory: str | os.PathLike) -> BenchmarkCase:
     require(not unmapped, path, f"primitive_to_object lacks primitives {unmapped[:5]}")
     prim_to_obj = np.array([mapping[int(p)] for p in prims.ids], dtype=np.int64)
     tasks = tuple(_task_from_json(t, path, k) for k, t in enumerate(_list(obj, "tasks", path)))
-    check_document(obj, "bench_tasks", path)  # the specific checks passed; ranges and blanks
     try:
         return BenchmarkCase(
             name=str(obj["name"]),

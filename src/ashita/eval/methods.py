@@ -113,6 +113,8 @@ def select_methods(names: str | None) -> list[Method]:
     if not names or not names.strip():
         return list(METHODS.values())
     chosen = [get_method(n.strip()) for n in names.split(",") if n.strip()]
+    if not chosen:
+        raise AshitaError(f"--methods {names!r} names no method (see --list-methods)")
     if len({m.name for m in chosen}) != len(chosen):
         raise AshitaError(f"--methods names a method twice: {names}")
     return chosen
