@@ -163,14 +163,25 @@ def test_client_error_is_not_retried(server):
     assert len(server.requests) == 1
 
 
-@pytest.mark.parametrize("field", ["response_format", "temperature"])
-def test_unsupported_request_fields_are_dropped(server, field):
-    server.default = ("reject_field", field, GOOD)
+def test_unsupported_temperature_is_dropped(server):
+    server.default = ("reject_field", "temperature", GOOD)
     llm = _llm(server)
     assert ask(llm, _query())["scores"]["plate"] == 0.9
-    assert field in server.requests[0] and field not in server.requests[1]
+    assert "temperature" in server.requests[0] and "temperature" not in server.requests[1]
     ask(llm, _query())  # remembered: no second rejected request
     assert len(server.requests) == 3
+
+
+def test_response_formats_tried_in_turn(server):
+    # json_schema rejected, then llama-cpp-python's {"type": "json_object", "schema"} rejected: none.
+    server.default = ("reject_field", "response_format", GOOD)
+    llm = _llm(server)
+    assert ask(llm, _query())["scores"]["plate"] == 0.9
+    formats = [r.get("response_format", {}).get("type") for r in server.requests]
+    assert formats == ["json_schema", "json_object", None]
+    assert server.requests[1]["response_format"]["schema"] == _query().schema
+    ask(llm, _query())  # remembered: no rejected request again
+    assert len(server.requests) == 4
 
 
 def test_timeout_is_a_clear_backend_error(server):

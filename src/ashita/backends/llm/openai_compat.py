@@ -104,7 +104,10 @@ class OpenAICompatibleLLM:
             api_key=key, base_url=base_url, timeout=config.timeout_s, max_retries=0
         )
         self.base_url = str(self._client.base_url)
-        self._structured = True  # cleared if the server rejects json_schema response formats
+        # Response formats still to try: OpenAI's json_schema, then the {"type": "json_object",
+        # "schema": ...} of llama-cpp-python's server (and vLLM, llama.cpp), then none (the prompt
+        # states the format); a server that rejects one is sent the next.
+        self._formats = ["json_schema", "json_object", None]
         self._temperature = config.temperature  # cleared if the model rejects setting it
         self.usage = Usage()
         """Token counts the server reported and the time its answers took."""
@@ -119,9 +122,13 @@ class OpenAICompatibleLLM:
                 return self._request(query)
             except openai.APIStatusError as exc:
                 status = exc.status_code
-                if status == 400 and self._structured and "response_format" in str(exc):
-                    # Older servers know no json_schema; the prompt itself states the format.
-                    self._structured = False
+                if (
+                    # llama-cpp-python's server answers a request it cannot validate with a 500.
+                    status in (400, 422, 500)
+                    and self._formats[0] is not None
+                    and "response_format" in str(exc)
+                ):
+                    self._formats.pop(0)
                     continue
                 if status == 400 and self._temperature is not None and "temperature" in str(exc):
                     # Some models accept only their default temperature.
@@ -156,11 +163,13 @@ class OpenAICompatibleLLM:
 
     def _request(self, query: Query) -> str:
         options: dict = {}
-        if self._structured:
+        if self._formats[0] == "json_schema":
             options["response_format"] = {
                 "type": "json_schema",
                 "json_schema": {"name": query.name, "schema": query.schema, "strict": False},
             }
+        elif self._formats[0] == "json_object":
+            options["response_format"] = {"type": "json_object", "schema": query.schema}
         if self._temperature is not None:
             options["temperature"] = self._temperature
         if self.config.max_tokens is not None:
