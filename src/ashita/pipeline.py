@@ -19,7 +19,7 @@ from ashita import checks
 from ashita.backends.embedding import TextEncoder
 from ashita.backends.llm import LLM
 from ashita.data import PrimitiveSet, TaskHierarchy
-from ashita.errors import AshitaError
+from ashita.errors import AshitaError, ConfigError
 from ashita.hierarchy.absence import AbsenceConfig, Assessment, apply_absence, assess_groundings
 from ashita.hierarchy.references import bind_back_references
 from ashita.hierarchy.refine import (
@@ -73,6 +73,11 @@ class PipelineConfig:
 
     def __post_init__(self) -> None:
         checks.integer("iterations", self.iterations, 1, MAX_ITERATIONS)
+        if not self.refinement and self.refine != RefineConfig():
+            raise ConfigError(
+                "refinement settings (refine.*) have no effect without refinement: "
+                "drop them or the --no-refinement switch"
+            )
 
     def to_json(self) -> dict[str, Any]:
         return _jsonable(asdict(self))

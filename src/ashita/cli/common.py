@@ -11,12 +11,17 @@ from typing import Any
 
 from ashita.backends.embedding import TextEncoder, check_encoder_match, make_encoder
 from ashita.backends.llm import LLM, make_llm
+from ashita.cli.flags import (
+    Settings,
+    add_config_options,
+    read_saved,
+    resolve_settings,
+    settings_json,
+)
 from ashita.data import PrimitiveSet, TaskHierarchy, outputs, save_scene, save_scene_graph
 from ashita.data.io import atomic_write_json
-from ashita.hierarchy.bottom_up import BottomUpConfig, Solver
-from ashita.hierarchy.refine import RefineConfig
-from ashita.hierarchy.scene_update import GroundingStrategy, SceneUpdateConfig
-from ashita.ib.hib import HIBConfig
+from ashita.errors import AshitaError
+from ashita.hierarchy.wordbank import WordBank
 from ashita.pipeline import PipelineConfig, PipelineResult
 from ashita.text.terminal import say, terminal_safe
 
@@ -30,131 +35,83 @@ OUTPUT_FILES = (
 
 
 def add_method_options(parser: argparse.ArgumentParser) -> None:
-    """Encoder, LLM and method switches (the ablations of the paper included)."""
-    group = parser.add_argument_group("models")
-    group.add_argument(
-        "--encoder", metavar="SPEC", help="text encoder (default: the scene's own encoder)"
-    )
-    group.add_argument(
-        "--force-encoder",
-        action="store_true",
-        help="use --encoder even if the scene was made by another",
-    )
-    group.add_argument(
-        "--llm",
-        default="offline",
-        metavar="SPEC",
-        help="offline (default), openai:MODEL, ollama:MODEL, replay",
-    )
-    group.add_argument(
-        "--llm-base-url",
-        metavar="URL",
-        help="OpenAI-compatible server (vLLM, llama.cpp, LM Studio)",
-    )
-    group.add_argument(
-        "--llm-cache",
-        metavar="FILE",
-        help="SQLite answer cache (default for network LLMs: ~/.cache/ashita/llm.sqlite; none for offline)",
-    )
-    group.add_argument(
-        "--llm-timeout", type=float, default=60.0, metavar="S", help="seconds per LLM request"
-    )
-    method = parser.add_argument_group("method")
-    method.add_argument(
-        "--iterations", type=int, default=3, metavar="N", help="alternating rounds (default 3)"
-    )
-    method.add_argument("--beta", type=float, default=10.0, help="H-IB beta (default 10)")
-    method.add_argument(
-        "--solver",
-        choices=[s.value for s in Solver],
-        default=Solver.HIB.value,
-        help="H-IB, or recursive IB (ablation)",
-    )
-    method.add_argument(
-        "--similarity-threshold",
-        type=float,
-        default=0.8,
-        metavar="X",
-        help="min-max normalised similarity filter; negative disables",
-    )
-    method.add_argument(
-        "--temperature", type=float, default=0.1, help="softmax temperature of p(item|primitive)"
-    )
-    method.add_argument(
-        "--item-threshold",
-        type=float,
-        default=0.8,
-        metavar="R_S",
-        help="LLM score to add an item to a subtask",
-    )
-    method.add_argument(
-        "--task-threshold",
-        type=float,
-        default=0.8,
-        metavar="R_T",
-        help="LLM score to offer an item for a new subtask",
-    )
-    method.add_argument(
-        "--grounding",
-        choices=[g.value for g in GroundingStrategy],
-        default=GroundingStrategy.CONTEXT.value,
-        help="context: each task's items choose their instances jointly (default); "
-        "paper: the paper's top-down pruning",
-    )
-    method.add_argument(
-        "--no-top-down",
-        action="store_true",
-        help="skip top-down pruning (ablation of the paper grounding)",
-    )
-    method.add_argument(
-        "--no-spatial-update",
-        action="store_true",
-        help="no spatial priors between rounds (ablation)",
-    )
-    method.add_argument(
-        "--no-refinement", action="store_true", help="no hierarchy refinement (ablation)"
-    )
+    """Every setting as a flag (generated from the config dataclasses), presets and --config."""
+    add_config_options(parser)
     parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
 
 
+def load_settings(args: argparse.Namespace, command: str) -> dict[str, Any] | None:
+    """Resolve `args.settings` (defaults < --preset / --config FILE < flags); the saved config or None."""
+    if getattr(args, "_saved_config", False) is not False:  # resolved already (check_options)
+        return args._saved_config
+    saved = read_saved(args.config, command) if args.config is not None else None
+    args.settings = resolve_settings(args, saved)
+    args._saved_config = saved
+    return saved
+
+
+def saved_input(args: argparse.Namespace, saved: dict[str, Any] | None, key: str) -> Any:
+    """An input the command line left out, from the saved config (paths relative to its folder)."""
+    if saved is None or key not in saved:
+        return None
+    value = saved[key]
+    if key in ("scene_dir", "hierarchy"):
+        if not isinstance(value, str):
+            raise AshitaError(f"{args.config}: '{key}' must be a path")
+        return args.config.parent / value
+    if key == "tasks":
+        if not isinstance(value, list) or not all(isinstance(t, str) for t in value):
+            raise AshitaError(f"{args.config}: 'tasks' must be a list of texts")
+    return value
+
+
+def _settings(args: argparse.Namespace) -> Settings:
+    if getattr(args, "settings", None) is None:
+        args.settings = resolve_settings(args, None)
+    return args.settings
+
+
 def pipeline_config(args: argparse.Namespace) -> PipelineConfig:
-    threshold = None if args.similarity_threshold < 0 else args.similarity_threshold
-    return PipelineConfig(
-        iterations=args.iterations,
-        scene=SceneUpdateConfig(
-            bottom_up=BottomUpConfig(
-                similarity_threshold=threshold,
-                temperature=args.temperature,
-                solver=Solver(args.solver),
-                hib=HIBConfig(beta=args.beta),
-            ),
-            top_down=not args.no_top_down,
-            grounding=GroundingStrategy(args.grounding),
-        ),
-        refine=RefineConfig(item_threshold=args.item_threshold, task_threshold=args.task_threshold),
-        spatial_update=not args.no_spatial_update,
-        refinement=not args.no_refinement,
-    )
+    return _settings(args).pipeline
+
+
+def run_info(args: argparse.Namespace, info: dict[str, Any]) -> dict[str, Any]:
+    """What `config.json` records besides the pipeline: the inputs, models and other settings."""
+    sections = settings_json(_settings(args))
+    sections.pop("pipeline")
+    return {**info, **sections}
+
+
+def build_wordbank(args: argparse.Namespace, encoder: TextEncoder) -> WordBank | None:
+    """The word bank the settings name (None when refinement is off: nothing uses it)."""
+    settings = _settings(args)
+    if not settings.pipeline.refinement:
+        return None
+    return WordBank.build(encoder, settings.wordbank)
 
 
 def resolve_encoder(args: argparse.Namespace, prims: PrimitiveSet) -> TextEncoder:
-    spec = args.encoder or prims.encoder
-    check_encoder_match(prims.encoder, spec, force=args.force_encoder)
+    models = _settings(args).models
+    spec = models.encoder or prims.encoder
+    check_encoder_match(prims.encoder, spec, force=models.force_encoder)
     return make_encoder(spec)
 
 
 def resolve_llm(args: argparse.Namespace, encoder_spec: str) -> LLM:
-    cache = args.llm_cache
-    if cache is None and args.llm != "offline":
+    settings = _settings(args)
+    models = settings.models
+    cache = models.llm_cache
+    if cache is None and models.llm != "offline":
         cache = (
             Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "ashita" / "llm.sqlite"
         )
     return make_llm(
-        args.llm,
-        base_url=args.llm_base_url,
+        models.llm,
+        base_url=models.llm_base_url,
         cache_path=cache,
-        timeout_s=args.llm_timeout,
+        timeout_s=models.llm_timeout,
         encoder_spec=encoder_spec,
+        offline=settings.offline,
     )
 
 

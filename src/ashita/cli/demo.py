@@ -10,9 +10,12 @@ from ashita.cli.common import (
     add_method_options,
     check_out_dir,
     llm_log,
+    load_settings,
     print_hierarchy,
     resolve_encoder,
     resolve_llm,
+    run_info,
+    saved_input,
     write_outputs,
 )
 from ashita.cli.run import run_task_analysis
@@ -46,21 +49,23 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
-    tasks = list(args.task or DEMO_TASKS)
+    saved = load_settings(args, "demo")
+    tasks = list(args.task or saved_input(args, saved, "tasks") or DEMO_TASKS)
     check_out_dir(args.out)
     prims = demo_scene()
-    scene_dir = args.out / "scene"  # written with the other outputs, as one set
     encoder = resolve_encoder(args, prims)
     llm = resolve_llm(args, encoder.spec)
     result = run_task_analysis(prims, tasks, encoder, llm, args)
     info = {
         "command": "demo",
-        "scene_dir": str(scene_dir.resolve()),
+        "scene_dir": "scene",  # inside the output folder, where `ashita view` looks first
         "tasks": tasks,
         "encoder": encoder.spec,
         "llm": llm.spec,
     }
-    write_outputs(args.out, result, prims, info, include_scene=True, llm_log=llm_log(llm))
+    write_outputs(
+        args.out, result, prims, run_info(args, info), include_scene=True, llm_log=llm_log(llm)
+    )
     if not args.quiet:
         print_hierarchy(result.hierarchy, prims)
         say(

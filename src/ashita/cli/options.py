@@ -66,10 +66,10 @@ def check_options(args: argparse.Namespace) -> None:
         value = getattr(args, dest, None)
         if value is not None:
             check("--" + dest.replace("_", "-"), value)
-    if hasattr(args, "similarity_threshold"):
-        from ashita.cli.common import pipeline_config
+    if hasattr(args, "preset"):  # run, ground, demo: the settings tree, --preset, --config FILE
+        from ashita.cli.common import load_settings
 
-        pipeline_config(args)
+        load_settings(args, args.command)
     if getattr(args, "command", None) == "render":
         from ashita.frontend.synthetic import SurveyConfig
 

@@ -9,11 +9,15 @@ from ashita.backends.llm.guided import scene_context
 from ashita.cli.common import (
     Progress,
     add_method_options,
+    build_wordbank,
     check_out_dir,
     finish,
+    load_settings,
     pipeline_config,
     resolve_encoder,
     resolve_llm,
+    run_info,
+    saved_input,
 )
 from ashita.data import load_scene
 from ashita.errors import AshitaError
@@ -33,14 +37,17 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         ),
     )
     parser.add_argument(
-        "scene_dir", type=Path, metavar="SCENE_DIR", help="an ashita.scene/1 directory"
+        "scene_dir",
+        type=Path,
+        nargs="?",
+        metavar="SCENE_DIR",
+        help="an ashita.scene/1 directory (with --config: the saved run's)",
     )
     parser.add_argument(
         "--task",
         action="append",
-        required=True,
         metavar="TEXT",
-        help="a high-level task (repeatable)",
+        help="a high-level task (repeatable; with --config: the saved run's)",
     )
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
     add_method_options(parser)
@@ -48,27 +55,33 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def run(args: argparse.Namespace) -> int:
-    tasks = [t.strip() for t in args.task]
+    saved = load_settings(args, "run")
+    scene_dir = args.scene_dir or saved_input(args, saved, "scene_dir")
+    raw_tasks = args.task or saved_input(args, saved, "tasks")
+    if scene_dir is None or not raw_tasks:
+        raise AshitaError("give SCENE_DIR and at least one --task (or --config FILE of a run)")
+    tasks = [t.strip() for t in raw_tasks]
     if any(not t for t in tasks):
         raise AshitaError("--task must not be empty")
     check_out_dir(args.out)
-    prims = load_scene(args.scene_dir)
+    prims = load_scene(scene_dir)
     encoder = resolve_encoder(args, prims)
     llm = resolve_llm(args, encoder.spec)
     result = run_task_analysis(prims, tasks, encoder, llm, args)
     info = {
         "command": "run",
-        "scene_dir": str(args.scene_dir.resolve()),
+        "scene_dir": str(Path(scene_dir).resolve()),
         "tasks": tasks,
         "encoder": encoder.spec,
         "llm": llm.spec,
     }
-    return finish(args, result, prims, info, llm)
+    return finish(args, result, prims, run_info(args, info), llm)
 
 
 def run_task_analysis(prims, tasks, encoder, llm, args):
     progress = Progress(args.quiet)
-    progress(0, args.iterations, "initial hierarchy from the LLM")
+    config = pipeline_config(args)
+    progress(0, config.iterations, "initial hierarchy from the LLM")
     with scene_context(llm, prims, encoder):
         hierarchy = initial_hierarchy(tasks, llm)
         return run_pipeline(
@@ -76,7 +89,8 @@ def run_task_analysis(prims, tasks, encoder, llm, args):
             hierarchy,
             encoder,
             llm,
-            pipeline_config(args),
+            config,
             mode=Mode.TASK_ANALYSIS,
+            wordbank=build_wordbank(args, encoder),
             progress=progress,
         )

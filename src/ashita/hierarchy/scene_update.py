@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from enum import Enum
 
 import numpy as np
 
 from ashita.backends.embedding import TextEncoder
 from ashita.data import PrimitiveSet, TaskHierarchy
-from ashita.errors import AshitaError
+from ashita.errors import AshitaError, ConfigError
 from ashita.hierarchy.bottom_up import (
     BottomUpConfig,
     bottom_up,
@@ -44,7 +44,34 @@ class SceneUpdateConfig:
     """The spatially coherent extension (`hierarchy.context`, default: it wins on the benchmark's
     twin steps), or the paper-faithful top-down choice. `top_down` applies to the paper mode."""
     context: ContextConfig = field(default_factory=ContextConfig)
-    """Settings of the extension."""
+    """Settings of the extension (context grounding only)."""
+
+    def __post_init__(self) -> None:
+        check_grounding_mode(self)
+
+
+def check_grounding_mode(config: SceneUpdateConfig) -> None:
+    """The two grounding modes are exclusive: a setting of the other mode cannot be expressed.
+
+    Paper grounding takes the `top_down` switch and no context settings; context grounding takes
+    its `context` settings and has no top-down pruning to switch off (docs/configuration.md).
+    """
+    if config.grounding is GroundingStrategy.CONTEXT and not config.top_down:
+        raise ConfigError(
+            "top_down=False (--no-top-down) is an ablation of the paper grounding: context "
+            "grounding has no top-down pruning to skip; use --grounding paper --no-top-down "
+            "(or --preset no-top-down)"
+        )
+    if config.grounding is GroundingStrategy.PAPER and config.context != ContextConfig():
+        changed = [
+            f.name
+            for f in fields(ContextConfig)
+            if getattr(config.context, f.name) != getattr(ContextConfig(), f.name)
+        ]
+        raise ConfigError(
+            f"context settings ({', '.join('scene.context.' + n for n in changed)}) apply only "
+            "to --grounding context, not to the paper grounding"
+        )
 
 
 def scene_hierarchy_update(

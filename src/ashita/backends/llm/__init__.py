@@ -18,6 +18,7 @@ answers. Questions of the method live in `ashita.backends.llm.questions`.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ashita.backends.embedding import DEFAULT_ENCODER
 from ashita.backends.llm.base import (
@@ -31,6 +32,9 @@ from ashita.backends.llm.base import (
 )
 from ashita.backends.llm.cache import AnswerCache, CachedLLM, ReplayLLM, cache_key
 from ashita.errors import BackendError
+
+if TYPE_CHECKING:
+    from ashita.backends.llm.offline import OfflineConfig
 
 KNOWN_SPECS = (
     "openai:MODEL, ollama:MODEL, llamacpp:PATH.gguf, llamacpp:smollm2, offline, replay, replay:SPEC"
@@ -61,11 +65,12 @@ def make_llm(
     max_retries: int = 3,
     encoder_spec: str = DEFAULT_ENCODER,
     backoff_s: float = 1.0,
+    offline: OfflineConfig | None = None,
 ) -> LLM:
     """Build the LLM a spec names, wrapped in the disk cache at `cache_path` if given.
 
     `timeout_s`, `max_retries` and `backoff_s` (first retry wait, doubling) are the HTTP transport's;
-    `encoder_spec` is the text encoder of the offline reasoner.
+    `encoder_spec` is the text encoder of the offline reasoner, `offline` its settings.
     """
     from ashita.backends.llm.openai_compat import check_transport
 
@@ -85,7 +90,10 @@ def make_llm(
     if spec == "offline":
         from ashita.backends.llm.offline import OfflineReasoner
 
-        inner = OfflineReasoner(encoder_spec=encoder_spec)
+        if offline is None:
+            inner = OfflineReasoner(encoder_spec=encoder_spec)
+        else:
+            inner = OfflineReasoner(encoder_spec=encoder_spec, config=offline)
     elif kind in ("openai", "ollama") and name:
         from ashita.backends.llm.openai_compat import (
             OLLAMA_BASE_URL,

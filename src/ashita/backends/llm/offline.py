@@ -26,6 +26,7 @@ Per question:
 
 from __future__ import annotations
 
+import hashlib
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -111,6 +112,8 @@ class OfflineReasoner:
         self.spec = "offline"
         # Cached answers stay valid only for the same knowledge file and encoder.
         self.cache_spec = offline_cache_spec(self.knowledge.digest, encoder_spec)
+        if config != OfflineConfig():  # other settings, other answers: never share their cache
+            self.cache_spec += "+" + hashlib.sha256(repr(config).encode()).hexdigest()[:12]
         self._encoder = None
         self._built = False
 
