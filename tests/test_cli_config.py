@@ -125,9 +125,20 @@ def test_every_field_of_every_config_class_is_a_documented_flag():
         assert flag_name(leaf.path) in options, leaf.dotted
 
 
+SAMPLE_VALUES = {
+    "models.encoder": "minilm:all-MiniLM-L6-v2",
+    "models.llm": "ollama:llama3.1",
+    "models.llm_base_url": "http://localhost:8080/v1",
+}
+"""Settings whose values have a form (specs, URLs): a valid non-default value each."""
+
+
 def _other_value(leaf):
     """A benign non-default value of a setting, and the command-line words that set it."""
     tp, value = leaf.type, leaf.value
+    if leaf.dotted in SAMPLE_VALUES:
+        new = SAMPLE_VALUES[leaf.dotted]
+        return new, [flag_name(leaf.path), str(new)]
     if tp is bool:
         return (not value), [flag_name(leaf.path, negative=value)]
     inner = typing.get_args(tp)[0] if type(None) in typing.get_args(tp) else tp

@@ -168,7 +168,7 @@ def test_whitespace_only_names_are_refused(tmp_path, scene_dir, capsys):
     [
         (["--item-threshold", "nan"], "item_threshold must be a finite number"),
         (["--task-threshold", "2"], "task_threshold must be at most 1"),
-        (["--llm-timeout", "-1"], "--llm-timeout must be positive"),
+        (["--llm-timeout", "-1"], "llm_timeout must be positive"),
         (["--beta", "inf"], "beta must be a finite number"),
         (["--temperature", "1e-300"], "temperature must be at least"),
         (["--iterations", "0"], "iterations must be at least 1"),
