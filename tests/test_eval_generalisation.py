@@ -21,9 +21,14 @@ from __future__ import annotations
 import re
 
 import numpy as np
+import pytest
 
 from ashita.backends.embedding import make_encoder, normalise_rows
-from ashita.backends.llm.knowledge import load_knowledge
+from ashita.backends.llm.knowledge import (
+    KNOWLEDGE_FILES,
+    default_knowledge_paths,
+    load_knowledge,
+)
 from ashita.eval.cases import SuiteConfig, build_suite
 from ashita.eval.world import Setting
 
@@ -73,9 +78,11 @@ def benchmark_texts() -> list[str]:
     return sorted(texts)
 
 
-def test_no_benchmark_text_is_in_the_knowledge_file():
+@pytest.mark.parametrize("file", KNOWLEDGE_FILES)
+def test_no_benchmark_text_is_in_the_knowledge_file(file):
     bench = benchmark_texts()
-    known = sorted(set(load_knowledge().all_texts()))
+    path = next(p for p in default_knowledge_paths() if p.name == file)
+    known = sorted(set(load_knowledge(path).all_texts()))
     assert len(bench) > 100 and len(known) > 100
     encoder = make_encoder()
     cos = normalise_rows(encoder.encode(bench)) @ normalise_rows(encoder.encode(known)).T
@@ -97,7 +104,7 @@ def test_no_benchmark_text_is_in_the_knowledge_file():
     leaked = "\n".join(f"  cos {c:.3f} dice {d:.2f}: {a!r} ~ {b!r}" for c, d, a, b in leaks)
     assert not leaks, (
         f"{len(leaks)} benchmark text(s) are in the offline knowledge file "
-        f"(src/ashita/backends/llm/knowledge/household.json) or the benchmark activities "
+        f"(src/ashita/backends/llm/knowledge/{file}) or the benchmark activities "
         f"(src/ashita/eval/data/activities.json) copy it; reword one side:\n{leaked}\n"
         f"closest benchmark/knowledge pairs:\n{report}"
     )

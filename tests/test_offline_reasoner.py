@@ -8,7 +8,11 @@ from pathlib import Path
 import pytest
 
 from ashita.backends.llm import make_llm, validate_answer
-from ashita.backends.llm.knowledge import load_knowledge
+from ashita.backends.llm.knowledge import (
+    default_knowledge_path,
+    default_knowledge_paths,
+    load_knowledge,
+)
 from ashita.backends.llm.offline import OfflineReasoner
 from ashita.backends.llm.questions import (
     DEFAULT_EXAMPLE,
@@ -32,8 +36,9 @@ def _items(hierarchy):
 
 
 def test_knowledge_file_is_consistent():
-    kb = load_knowledge()
+    kb = load_knowledge(default_knowledge_path())
     assert 40 <= len(kb.activities) <= 80
+    assert all(a.source == "hand-written" for a in kb.activities)
     texts = kb.all_texts()
     assert "cook dinner" in texts and "wipe the mirror with a cloth" in texts
     assert len(texts) == sum(1 + len(a.aliases) + len(a.subtasks) for a in kb.activities)
@@ -43,8 +48,31 @@ def test_knowledge_file_is_consistent():
         assert all(item in kb.synonyms for item in sub.items)
 
 
+def test_bddl_knowledge_is_derived_and_merged():
+    hand = load_knowledge(default_knowledge_path())
+    bddl = load_knowledge(default_knowledge_paths()[1])
+    assert len(bddl.activities) > 800
+    assert all(a.source.startswith("bddl:") for a in bddl.activities)
+    about = json.loads(Path(bddl.source).read_text(encoding="utf-8"))["about"]
+    assert "bddl 3.6.0" in about and "MIT" in about
+    merged = load_knowledge()
+    names = [a.name for a in merged.activities]
+    assert len(names) == len(set(names)) and names[: len(hand.activities)] == [
+        a.name for a in hand.activities
+    ]
+    # Goal conditions became steps: a dust goal is wiping with the activity's cleaning tools.
+    windows = merged.activity("cleaning windows")
+    assert windows.source == "bddl:cleaning_windows"
+    wipe = windows.subtasks[0]
+    assert wipe.description == "wipe the dust off the window" and wipe.items[0] == "window"
+    assert set(wipe.items[1:]) <= {"cloth", "towel", "hand towel", "sponge", "scrub brush"}
+    assert len(wipe.items) > 1
+    for sub in merged.subtasks():
+        assert all(item in merged.synonyms for item in sub.items)
+
+
 def test_bad_knowledge_file_is_a_one_line_format_error(tmp_path):
-    good = json.loads(Path(load_knowledge().source).read_text(encoding="utf-8"))
+    good = json.loads(default_knowledge_path().read_text(encoding="utf-8"))
     good["activities"][0]["subtasks"][0]["items"].append("flux capacitor")
     path = tmp_path / "kb.json"
     path.write_text(json.dumps(good))

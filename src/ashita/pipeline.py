@@ -70,6 +70,9 @@ class PipelineConfig:
     """Refine the hierarchy with the word bank and the LLM; False is the paper's ablation."""
     absence: AbsenceConfig = field(default_factory=AbsenceConfig)
     """Honest absence and calibrated confidence, applied after every grounding (`hierarchy.absence`)."""
+    plan_with_scene: bool = True
+    """Offer the scene's object names (each primitive's nearest word-bank name) to the LLM when it
+    proposes the initial hierarchy (task-analysis mode); False asks from the task text alone."""
 
     def __post_init__(self) -> None:
         checks.integer("iterations", self.iterations, 1, MAX_ITERATIONS)

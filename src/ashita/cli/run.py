@@ -21,7 +21,8 @@ from ashita.cli.common import (
 )
 from ashita.data import load_scene
 from ashita.errors import AshitaError
-from ashita.hierarchy.refine import initial_hierarchy
+from ashita.hierarchy.refine import initial_hierarchy, scene_vocabulary
+from ashita.hierarchy.wordbank import WordBank
 from ashita.pipeline import Mode, run_pipeline
 
 
@@ -82,8 +83,12 @@ def run_task_analysis(prims, tasks, encoder, llm, args):
     progress = Progress(args.quiet)
     config = pipeline_config(args)
     progress(0, config.iterations, "initial hierarchy from the LLM")
+    wordbank = build_wordbank(args, encoder)
+    scene = None
+    if config.plan_with_scene:
+        scene = scene_vocabulary(prims, wordbank or WordBank.build(encoder))
     with scene_context(llm, prims, encoder):
-        hierarchy = initial_hierarchy(tasks, llm)
+        hierarchy = initial_hierarchy(tasks, llm, scene)
         return run_pipeline(
             prims,
             hierarchy,
@@ -91,6 +96,6 @@ def run_task_analysis(prims, tasks, encoder, llm, args):
             llm,
             config,
             mode=Mode.TASK_ANALYSIS,
-            wordbank=build_wordbank(args, encoder),
+            wordbank=wordbank,
             progress=progress,
         )

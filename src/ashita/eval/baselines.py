@@ -345,10 +345,13 @@ def rename_tasks(hierarchy: TaskHierarchy, task_ids: Sequence[str]) -> TaskHiera
     return TaskHierarchy(tasks=tuple(tasks))
 
 
-def case_initial_hierarchy(case: BenchmarkCase, llm: LLM) -> TaskHierarchy:
+def case_initial_hierarchy(
+    case: BenchmarkCase, llm: LLM, scene_objects: Sequence[str] | None = None
+) -> TaskHierarchy:
     """The LLM's initial hierarchy of the case's task texts, with the case's task ids."""
     pairs = task_texts(case)
-    return rename_tasks(initial_hierarchy([text for _, text in pairs], llm), [i for i, _ in pairs])
+    texts = [text for _, text in pairs]
+    return rename_tasks(initial_hierarchy(texts, llm, scene_objects), [i for i, _ in pairs])
 
 
 @dataclass(frozen=True)

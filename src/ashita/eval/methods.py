@@ -30,6 +30,7 @@ from ashita.eval.baselines import (
 from ashita.eval.cases import BenchmarkCase, grounding_query
 from ashita.hierarchy.absence import AbsenceConfig
 from ashita.hierarchy.bottom_up import BottomUpConfig, Solver
+from ashita.hierarchy.refine import scene_vocabulary
 from ashita.hierarchy.scene_update import GroundingStrategy, SceneUpdateConfig
 from ashita.hierarchy.wordbank import WordBank
 from ashita.pipeline import Mode, PipelineConfig, run_pipeline
@@ -60,11 +61,17 @@ class PipelineMethod:
     def __call__(
         self, case: BenchmarkCase, llm: LLM, encoder: TextEncoder, mode: Mode
     ) -> TaskHierarchy:
+        wordbank = None
+        if self.config.refinement or self.config.plan_with_scene:
+            wordbank = WordBank.build(encoder)
         if mode is Mode.GROUNDING:
             start = grounding_query(case).hierarchy
         else:
-            start = case_initial_hierarchy(case, llm)
-        wordbank = WordBank.build(encoder) if self.config.refinement else None
+            scene = None
+            if self.config.plan_with_scene:
+                scene = scene_vocabulary(case.primitives, wordbank)
+            start = case_initial_hierarchy(case, llm, scene)
+        wordbank = wordbank if self.config.refinement else None
         result = run_pipeline(
             case.primitives, start, encoder, llm, self.config, mode=mode, wordbank=wordbank
         )

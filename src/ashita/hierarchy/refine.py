@@ -7,7 +7,7 @@ item-less subtasks in grounding mode.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
@@ -137,20 +137,47 @@ def refine_hierarchy(
     )
 
 
-def initial_hierarchy(task_texts: Sequence[str], llm: LLM) -> TaskHierarchy:
-    """The initial hierarchy: the LLM's concise breakdown of each task (SPEC section 5, step 5)."""
+def initial_hierarchy(
+    task_texts: Sequence[str], llm: LLM, scene_objects: Sequence[str] | None = None
+) -> TaskHierarchy:
+    """The initial hierarchy: the LLM's concise breakdown of each task (SPEC section 5, step 5).
+
+    `scene_objects`: names of what the scene holds (e.g. `scene_vocabulary`), offered to the LLM.
+    Items carry the answer's roles (target / support) when the data model has them.
+    """
     tasks = []
     for t, text in enumerate(task_texts):
         task_id = f"t{t}"
         subtasks = []
-        for s, step in enumerate(ask_llm.initial_hierarchy(llm, text)):
+        steps = ask_llm.initial_hierarchy(llm, text, scene_objects=scene_objects)
+        for s, step in enumerate(steps):
             sub_id = f"{task_id}.s{s}"
+            roles = step.get("roles") or [None] * len(step["items"])
             items = tuple(
-                Item(id=f"{sub_id}.i{k}", name=name) for k, name in enumerate(step["items"])
+                _item(f"{sub_id}.i{k}", name, role)
+                for k, (name, role) in enumerate(zip(step["items"], roles, strict=True))
             )
             subtasks.append(Subtask(id=sub_id, description=step["description"], items=items))
         tasks.append(Task(id=task_id, description=text, subtasks=tuple(subtasks)))
     return TaskHierarchy(tasks=tuple(tasks))
+
+
+def scene_vocabulary(prims: PrimitiveSet, wordbank: WordBank) -> tuple[str, ...]:
+    """Names of what the scene holds, as the method sees it: each primitive's nearest word-bank
+    name (structure words left out), unique, sorted."""
+    if len(prims) == 0:
+        return ()
+    names = {best[0][0] for best in wordbank.nearest(prims.features, 1) if best}
+    return tuple(sorted(n for n in names if n.lower() not in STRUCTURE_WORDS))
+
+
+_ITEM_HAS_ROLE = "role" in {f.name for f in fields(Item)}
+
+
+def _item(item_id: str, name: str, role: str | None) -> Item:
+    if _ITEM_HAS_ROLE and role is not None:
+        return Item(id=item_id, name=name, role=role)  # type: ignore[call-arg]
+    return Item(id=item_id, name=name)
 
 
 def complete_items(hierarchy: TaskHierarchy, llm: LLM, items_per_subtask: int = 1) -> TaskHierarchy:

@@ -1,9 +1,15 @@
-"""The household-activity knowledge file the offline reasoner stands on (`knowledge/household.json`).
+"""The household-activity knowledge the offline reasoner stands on (`knowledge/*.json`).
 
-Format `ashita.knowledge/1`: `activities` (name, aliases, subtasks with items, main target first),
-`items` (canonical name -> synonyms), `relevance` (item -> activity -> weight in [0, 1] for items that
-serve an activity without being in one of its subtasks) and `places` (surfaces and receptacles).
-It is written from general household knowledge and is meant to be edited by hand.
+Format `ashita.knowledge/1`: `activities` (name, aliases, subtasks with items, main target first,
+optional `source`), `items` (canonical name -> synonyms), `relevance` (item -> activity -> weight in
+[0, 1] for items that serve an activity without being in one of its subtasks) and `places` (surfaces
+and receptacles); an optional top-level `source` says where entries without their own come from.
+
+Two files ship and are read together (`load_knowledge()`):
+- `household.json`: written by hand from general household knowledge (source "hand-written"),
+- `bddl.json`: derived by `tools/build_knowledge.py` from the BEHAVIOR-1K activity definitions of
+  the `bddl` package (MIT licence); each activity's `source` is `bddl:<activity folder>`.
+Where both know an activity name or item, the hand-written entry wins.
 """
 
 from __future__ import annotations
@@ -11,7 +17,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -39,6 +45,8 @@ class Activity:
     name: str
     aliases: tuple[str, ...]
     subtasks: tuple[KnownSubtask, ...]
+    source: str = "hand-written"
+    """Where the entry comes from: "hand-written", or "bddl:<activity>" (BEHAVIOR-1K)."""
 
     @property
     def texts(self) -> tuple[str, ...]:
@@ -96,14 +104,81 @@ class Knowledge:
         return table
 
 
+KNOWLEDGE_FILES = ("household.json", "bddl.json")
+"""The shipped knowledge files, in order of precedence."""
+
+
 def default_knowledge_path() -> Path:
-    return Path(str(resources.files("ashita.backends.llm") / "knowledge" / "household.json"))
+    """The hand-written file (the first of `KNOWLEDGE_FILES`)."""
+    return default_knowledge_paths()[0]
 
 
-def load_knowledge(path: str | os.PathLike | None = None) -> Knowledge:
-    """Read and check a knowledge file (default: the shipped household.json)."""
-    resolved = Path(path) if path is not None else default_knowledge_path()
-    return _load(str(resolved.resolve()))
+def default_knowledge_paths() -> tuple[Path, ...]:
+    base = resources.files("ashita.backends.llm") / "knowledge"
+    return tuple(Path(str(base / name)) for name in KNOWLEDGE_FILES)
+
+
+def load_knowledge(
+    path: str | os.PathLike | Sequence[str | os.PathLike] | None = None,
+) -> Knowledge:
+    """Read and check knowledge file(s) (default: every shipped file, merged)."""
+    if path is None:
+        paths: Sequence[str | os.PathLike] = default_knowledge_paths()
+    elif isinstance(path, (str, os.PathLike)):
+        paths = [path]
+    else:
+        paths = list(path)
+    parts = [_load(str(Path(p).resolve())) for p in paths]
+    return parts[0] if len(parts) == 1 else merge_knowledge(parts)
+
+
+def merge_knowledge(parts: Sequence[Knowledge]) -> Knowledge:
+    """One knowledge from several; an earlier part wins on shared activity names and item names."""
+    activities: list[Activity] = []
+    names: set[str] = set()
+    synonyms: dict[str, tuple[str, ...]] = {}
+    owner: dict[str, str] = {}
+    relevance: dict[str, Mapping[str, float]] = {}
+    places: set[str] = set()
+    for part in parts:
+        for item, syns in part.synonyms.items():
+            if item in synonyms:
+                continue
+            free = tuple(s for s in syns if s.lower() not in owner)
+            if item.lower() in owner:
+                continue  # a name another item already owns: the earlier file's meaning stands
+            synonyms[item] = free
+            for name in (item, *free):
+                owner[name.lower()] = item
+        for activity in part.activities:
+            if activity.name in names:
+                continue
+            names.add(activity.name)
+            activities.append(activity)
+        for item, weights in part.relevance.items():
+            relevance.setdefault(item, weights)
+        places |= part.places
+    # An item another file already owned under a synonym is renamed to its owner.
+    fixed = []
+    for activity in activities:
+        subs = tuple(
+            KnownSubtask(
+                sub.description,
+                tuple(dict.fromkeys(owner.get(i.lower(), i) for i in sub.items)),
+                sub.activity,
+            )
+            for sub in activity.subtasks
+        )
+        fixed.append(Activity(activity.name, activity.aliases, subs, activity.source))
+    digest = hashlib.sha256("+".join(p.digest for p in parts).encode()).hexdigest()
+    return Knowledge(
+        activities=tuple(fixed),
+        synonyms=MappingProxyType(synonyms),
+        relevance=MappingProxyType(relevance),
+        places=frozenset(owner.get(p.lower(), p) for p in places),
+        source="+".join(p.source for p in parts),
+        digest=digest,
+    )
 
 
 @functools.lru_cache(maxsize=4)
@@ -137,6 +212,8 @@ def _load(path: str) -> Knowledge:
             owner[key] = item
         synonyms[item] = tuple(syns)
 
+    file_source = raw.get("source", "hand-written")
+    require(_is_text(file_source), path, "'source' must be a non-empty string")
     acts_raw = raw.get("activities")
     require(isinstance(acts_raw, list) and acts_raw, path, "'activities' must be a non-empty list")
     activities: list[Activity] = []
@@ -177,7 +254,9 @@ def _load(path: str) -> Knowledge:
                     item in synonyms, path, f"{swhere}: item '{item}' is not listed under 'items'"
                 )
             subtasks.append(KnownSubtask(sub["description"], tuple(items), name))
-        activities.append(Activity(name, tuple(aliases), tuple(subtasks)))
+        source = act.get("source", file_source)
+        require(_is_text(source), path, f"{where} ('{name}'): 'source' must be a non-empty string")
+        activities.append(Activity(name, tuple(aliases), tuple(subtasks), source))
     names = [a.name for a in activities]
     require(len(set(names)) == len(names), path, "activity names must be unique")
 

@@ -75,6 +75,21 @@ class OfflineConfig:
     new_step_activity_ratio: float = 0.5
     """new_subtasks reuses known steps only of activities matching the task at least this share of
     the best match."""
+    derived_weight: float = 0.9
+    """Match scores of activities derived from bddl are scaled by this: the hand-written ones are
+    phrased as people ask and name generic items, so they win a near tie."""
+    retrieve: int = 3
+    """initial_hierarchy considers the this many best-matching activities (merging those that fit)."""
+    fit_threshold: float = 0.45
+    """An activity whose match to the task is below this does not fit it: the hierarchy is then
+    built from the task's own words and the scene's objects (`decompose`)."""
+    scene_name_similarity: float = 0.8
+    """Least item-name / scene-name cosine for a scene object to stand for an item of another kind
+    name (kinds from `ashita.text.kinds` are tried first)."""
+    min_steps: int = 2
+    """Fewer fitting steps than this: further retrieved activities, then `decompose`, add more."""
+    decompose_min_relevance: float = 0.35
+    """Least relevance of a scene object to the task for `decompose` to make a step of it."""
 
 
 REQUIRED = 0.92
@@ -94,6 +109,22 @@ def _dice(query: frozenset[str], targets: Sequence[frozenset[str]]) -> np.ndarra
     if not query:
         return np.zeros(len(targets))
     return np.array([2.0 * len(query & t) / (len(query) + len(t)) if t else 0.0 for t in targets])
+
+
+def _kinds_in(text: str) -> frozenset[str]:
+    """Kinds (`ashita.text.kinds`) of the one- and two-word phrases of `text`."""
+    from ashita.text.kinds import exact_kind_of
+
+    words = [w for w in re.findall(r"[a-z]+", text.lower()) if w not in _STOP]
+    grams = [" ".join(words[k : k + 2]) for k in range(len(words) - 1)] + words
+    return frozenset(k for k in (exact_kind_of(g) for g in grams) if k is not None)
+
+
+def _names_kind(name: str, kinds: frozenset[str]) -> bool:
+    """Whether `name` is of one of `kinds` (itself or a hyponym: a laptop for "computer")."""
+    from ashita.text.kinds import is_a
+
+    return any(is_a(name, k) for k in kinds)
 
 
 class OfflineReasoner:
@@ -150,6 +181,16 @@ class OfflineReasoner:
             ((p, item) for p, item in phrases if p), key=lambda pi: (-len(pi[0]), pi[0])
         )
         self._activity_items = [set(a.items) for a in self._activities]
+        self._act_weight = np.array(
+            [
+                self.config.derived_weight if a.source.startswith("bddl:") else 1.0
+                for a in self._activities
+            ]
+        )
+        # item -> indices of known subtasks that act on it (it is their target), file order.
+        self._steps_on: dict[str, list[int]] = {}
+        for j, sub in enumerate(self._subtasks):
+            self._steps_on.setdefault(sub.items[0], []).append(j)
         self._built = True
 
     def _encode(self, texts: Sequence[str]) -> np.ndarray:
@@ -168,7 +209,7 @@ class OfflineReasoner:
         np.maximum.at(scores, self._act_of_variant_arr, variant)
         by_subtask = np.full(len(self._activities), -np.inf)
         np.maximum.at(by_subtask, self._act_of_subtask, self.subtask_scores(text))
-        return np.maximum(scores, self.config.subtask_to_activity * by_subtask)
+        return np.maximum(scores, self.config.subtask_to_activity * by_subtask) * self._act_weight
 
     def subtask_scores(self, text: str) -> np.ndarray:
         """(n_subtasks,) match of `text` to each known subtask description."""
@@ -233,11 +274,21 @@ class OfflineReasoner:
             ) from None
         return json.dumps(value, ensure_ascii=False)
 
-    def plan(self, task: str) -> list[KnownSubtask]:
-        """Known subtasks for `task`: the best activity's, plus a close second activity's."""
-        return self._plan(task, limit=None)
+    def plan(self, task: str, scene: Sequence[str] | None = None) -> list[KnownSubtask]:
+        """Known subtasks for `task`: the best-fitting activities' (see `initial_hierarchy`)."""
+        return [
+            KnownSubtask(s["description"], tuple(s["items"]), s["activity"])
+            for s in self.initial_steps(task, scene)
+        ]
+
+    def retrieve(self, task: str, k: int | None = None) -> list[tuple[str, float]]:
+        """The `k` best-matching activities for `task` with their match scores, best first."""
+        scores = self.activity_scores(task)
+        order = np.argsort(-scores, kind="stable")[: k or self.config.retrieve]
+        return [(self._activities[int(a)].name, float(scores[a])) for a in order]
 
     def _plan(self, task: str, limit: int | None) -> list[KnownSubtask]:
+        """Known subtasks of the best activity (plus a close second), at most `limit`."""
         cfg = self.config
         scores = self.activity_scores(task)
         order = np.argsort(-scores, kind="stable")
@@ -259,15 +310,218 @@ class OfflineReasoner:
                 taken += 1
         return picked
 
+    # ------------------------------------------------------------ initial hierarchy
+
+    def scene_name(self, item: str, scene: Sequence[str]) -> str | None:
+        """The scene's name for what `item` denotes: same name, same kind, or a close embedding."""
+        from ashita.text.kinds import exact_kind_of, same_kind
+
+        key = _readable(item).lower()
+        by_key = {_readable(n).lower(): n for n in scene}
+        if key in by_key:
+            return by_key[key]
+        mine = exact_kind_of(key)
+        if mine is not None:
+            for name in scene:
+                if exact_kind_of(name) == mine:
+                    return name
+        for name in scene:
+            if same_kind(key, name):
+                return name
+        cos = self._scene_emb(scene) @ self._encode([key])[0]
+        best = int(np.argmax(cos))
+        return scene[best] if cos[best] >= self.config.scene_name_similarity else None
+
+    def _scene_emb(self, scene: Sequence[str]) -> np.ndarray:
+        key = tuple(scene)
+        if getattr(self, "_scene_key", None) != key:
+            self._scene_key = key
+            self._scene_cache = self._encode([_readable(n) for n in scene])
+        return self._scene_cache
+
+    def initial_steps(self, task: str, scene: Sequence[str] | None = None) -> list[dict]:
+        """Steps {"description", "items" (target first), "activity"} for `task`.
+
+        The `retrieve` best activities are read in order of match; an activity joins when it fits
+        (match >= `fit_threshold` and >= `merge_ratio` of the best), and adds the steps whose target
+        is not yet acted on. With `scene` (names of objects the scene holds), items are renamed to
+        the scene's names for their kinds, a step whose target the scene lacks is left out and so
+        is a supporting item it lacks. When no activity fits, or none of the fitting steps is
+        possible in the scene, the steps come from `decompose`.
+        """
+        self._build()
+        cfg = self.config
+        limit = cfg.quick_subtasks if _QUICK & set(_words(task)) else cfg.max_subtasks
+        scores = self.activity_scores(task)
+        order = [int(a) for a in np.argsort(-scores, kind="stable")[: max(cfg.retrieve, 1)]]
+        best = float(scores[order[0]])
+        steps: list[dict] = []
+        seen_targets: set[str] = set()
+        seen_texts: set[str] = set()
+
+        def add(step: dict) -> bool:
+            target = step["items"][0]
+            if target in seen_targets or step["description"] in seen_texts:
+                return False
+            seen_targets.add(target)
+            seen_texts.add(step["description"])
+            steps.append(step)
+            return True
+
+        chosen: list[int] = []
+        for rank, a in enumerate(order):
+            if scores[a] < cfg.fit_threshold:
+                break
+            if rank > 0 and scores[a] < cfg.merge_ratio * best and len(chosen) > 0:
+                # Not a close match: only when the closer ones leave too few possible steps.
+                if (
+                    sum(
+                        self._fit_step(s, scene) is not None
+                        for c in chosen
+                        for s in self._activities[c].subtasks
+                    )
+                    >= cfg.min_steps
+                ):
+                    break
+            chosen.append(a)
+        quota = -(-limit // max(len(chosen), 1))  # ceil split between merged activities
+        for a in chosen:
+            taken = 0
+            for sub in self._activities[a].subtasks:
+                if taken >= quota:
+                    break
+                step = self._fit_step(sub, scene)
+                if step is not None and add(step):
+                    taken += 1
+        if len(steps) < cfg.min_steps:
+            for step in self.decompose(task, scene):
+                if len(steps) >= max(cfg.min_steps, 1) and steps:
+                    break
+                add(step)
+        if not steps:
+            # Nothing fits the scene: the best activity as known (its items may be absent here).
+            for sub in self._activities[order[0]].subtasks:
+                add(
+                    {
+                        "description": sub.description,
+                        "items": list(sub.items),
+                        "activity": sub.activity,
+                    }
+                )
+        return steps[:limit]
+
+    def _fit_step(self, sub: KnownSubtask, scene: Sequence[str] | None) -> dict | None:
+        if scene is None:
+            return {
+                "description": sub.description,
+                "items": list(sub.items),
+                "activity": sub.activity,
+            }
+        names = [self.scene_name(item, scene) for item in sub.items]
+        if names[0] is None:
+            return None
+        description = sub.description
+        items: list[str] = []
+        for item, name in zip(sub.items, names, strict=True):
+            if name is None or name in items:
+                continue
+            items.append(name)
+            shown = _readable(name)
+            if shown != item:
+                description = re.sub(rf"\b{re.escape(item)}\b", shown, description)
+        return {"description": description, "items": items, "activity": sub.activity}
+
+    def decompose(self, task: str, scene: Sequence[str] | None = None) -> list[dict]:
+        """Steps built from the task's own words and the scene's objects, for a task no known
+        activity fits: each object the task names, then each scene object relevant to the task
+        (relevance: named in the task, in a retrieved activity, or close in embedding), acted on by
+        the known step that fits the task best among those acting on it ("use the X" when none)."""
+        self._build()
+        cfg = self.config
+        named = self.mentioned_items(task)
+        pool = (
+            list(scene)
+            if scene is not None
+            else list(
+                dict.fromkeys(
+                    [
+                        *named,
+                        *(
+                            i
+                            for a, _ in self.retrieve(task)
+                            for i in self.knowledge.activity(a).items
+                        ),
+                    ]
+                )
+            )
+        )
+        if not pool:
+            return []
+        scores = self.activity_scores(task)
+        task_emb = self._encode([task])[0]
+        pool_emb = self._encode([_readable(n) for n in pool])
+        cosine = pool_emb @ task_emb
+        words = _content(task)
+        task_kinds = _kinds_in(task)
+        relevance = []
+        for k, name in enumerate(pool):
+            item = self.resolve_item(name)
+            in_text = (
+                (bool(_content(name)) and _content(name) <= words)
+                or (item is not None and item in named)
+                or _names_kind(name, task_kinds)
+            )
+            known = 0.0
+            if item is not None:
+                acts = [self._act_of_subtask[j] for j in self._steps_on.get(item, [])]
+                known = max((float(scores[a]) for a in acts), default=0.0)
+            relevance.append(max(1.0 if in_text else 0.0, 0.5 * known + 0.5 * float(cosine[k])))
+        ranked = sorted(range(len(pool)), key=lambda k: (-relevance[k], pool[k]))
+        step_fit = self.subtask_scores(task)
+        steps: list[dict] = []
+        for k in ranked[: cfg.max_subtasks]:
+            if relevance[k] < cfg.decompose_min_relevance:
+                break
+            name = pool[k]
+            item = self.resolve_item(name)
+            description = f"use the {_readable(name)}"
+            candidates = self._steps_on.get(item, []) if item is not None else []
+            if scene is not None:
+                # Only a known step whose other items the scene holds reads true in it.
+                candidates = [
+                    j
+                    for j in candidates
+                    if all(
+                        self.scene_name(i, scene) is not None for i in self._subtasks[j].items[1:]
+                    )
+                ]
+            if candidates:
+                fit = [
+                    float(scores[self._act_of_subtask[j]]) + 0.3 * float(step_fit[j])
+                    for j in candidates
+                ]
+                j = candidates[int(np.argmax(fit))]
+                sub = self._subtasks[j]
+                description = re.sub(
+                    rf"\b{re.escape(sub.items[0])}\b", _readable(name), sub.description
+                )
+            steps.append({"description": description, "items": [name], "activity": ""})
+        return steps
+
     def _initial_hierarchy(self, fields: dict) -> dict:
+        scene = fields.get("scene_objects")
+        scene = [str(n) for n in scene] if scene else None
         subtasks = []
         used: set[str] = set()
-        for sub in self._plan(str(fields["task"]), limit=None):
+        for step in self.initial_steps(str(fields["task"]), scene):
             # An item already owned by an earlier step is left out (same name, same embedding: H-IB
             # could not tell the two apart), unless the step would be left with nothing.
-            items = [i for i in sub.items if i not in used][:4] or [sub.items[0]]
+            target = step["items"][0]
+            items = [target, *(i for i in step["items"][1:] if i not in used and i != target)][:4]
             used.update(items)
-            subtasks.append({"description": sub.description, "items": items})
+            subtasks.append(
+                {"description": step["description"], "items": items, "target": items[0]}
+            )
         return {"subtasks": subtasks}
 
     def score_items_for(self, items: Sequence[str], action: str) -> dict[str, float]:

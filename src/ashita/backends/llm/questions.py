@@ -34,6 +34,12 @@ DEFAULT_EXAMPLE: dict = {
 
 _TEXT = {"type": "string", "minLength": 1, "pattern": "\\S"}  # not blank
 
+SCENE_NOTE = (
+    "\n\nThe scene holds these objects: {objects}. Where an item is one of them, use its name; "
+    'you may name the object a subtask acts on as "target" (one of its items; default: the first).'
+)
+"""Appended to the initial-hierarchy prompt when the scene's object names are given."""
+
 
 def hierarchy_schema(*, min_subtasks: int = 1, item_enum: Sequence[str] | None = None) -> dict:
     """Schema of {"subtasks": [{"description", "items"}]} (items restricted to `item_enum` if given)."""
@@ -120,6 +126,11 @@ def build_query(name: str, fields: dict[str, Any]) -> Query:
     if name == "initial_hierarchy":
         render = {"task": fields["task"], "example": json.dumps(fields["example"], indent=2)}
         schema = hierarchy_schema()
+        if fields.get("scene_objects"):
+            prompt = load_prompt(name).format(**render) + SCENE_NOTE.format(
+                objects=", ".join(fields["scene_objects"])
+            )
+            return Query(name=name, prompt=prompt, schema=schema, fields=fields)
     elif name == "score_items":
         render = {"items": json.dumps(fields["items"]), "action": fields["action"]}
         schema = scores_schema(fields["items"])
@@ -151,18 +162,33 @@ def build_query(name: str, fields: dict[str, Any]) -> Query:
 
 
 def initial_hierarchy(
-    llm: LLM, task: str, example: dict | None = None, *, retries: int = 2
+    llm: LLM,
+    task: str,
+    example: dict | None = None,
+    *,
+    retries: int = 2,
+    scene_objects: Sequence[str] | None = None,
 ) -> list[dict]:
-    """Subtasks [{"description", "items"}] of a concise hierarchy for `task` (SPEC 5.5)."""
+    """Subtasks [{"description", "items", "roles"}] of a concise hierarchy for `task` (SPEC 5.5).
+
+    `roles` is parallel to `items`: "target" for the object the step acts on (the answer's optional
+    "target" when it names one of the items, else the first item), "support" for the others.
+    `scene_objects`: names of objects the scene holds, offered to the LLM (sorted, unique).
+    """
     task = _text(task, "task")
     example = DEFAULT_EXAMPLE if example is None else example
-    value = ask(
-        llm, build_query("initial_hierarchy", {"task": task, "example": example}), retries=retries
-    )
-    return [
-        {"description": s["description"].strip(), "items": _unique(i.strip() for i in s["items"])}
-        for s in value["subtasks"]
-    ]
+    fields: dict[str, Any] = {"task": task, "example": example}
+    if scene_objects:
+        fields["scene_objects"] = sorted({_text(n, "scene object") for n in scene_objects})
+    value = ask(llm, build_query("initial_hierarchy", fields), retries=retries)
+    steps = []
+    for s in value["subtasks"]:
+        items = _unique(i.strip() for i in s["items"])
+        target = s.get("target")
+        target = target.strip() if isinstance(target, str) and target.strip() in items else items[0]
+        roles = ["target" if i == target else "support" for i in items]
+        steps.append({"description": s["description"].strip(), "items": items, "roles": roles})
+    return steps
 
 
 def score_items(
