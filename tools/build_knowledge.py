@@ -330,7 +330,7 @@ def _activity_texts(folder: str) -> tuple[str, list[str]]:
 
 def _imperative(gerund: str) -> str:
     stem = gerund[:-3]
-    if len(stem) > 2 and stem[-1] == stem[-2] and stem[-1] not in "ls":
+    if len(stem) > 3 and stem[-1] == stem[-2] and stem[-1] not in "ls":
         return stem[:-1]  # putting -> put, shopping -> shop
     if stem.endswith(("ak", "ok", "at", "iv", "ar", "ov", "uc", "az", "as", "ag", "ip", "ed")):
         return stem + "e"  # baking -> bake, making -> make (approximate, see docs)

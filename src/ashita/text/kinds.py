@@ -26,6 +26,8 @@ import re
 from collections.abc import Iterable, Sequence
 from importlib import resources
 
+from ashita.text.vocab import normalise_words, singular
+
 KINDS_RESOURCE = "kinds_bddl.json"
 
 # Hand-written: everyday name -> the name bddl's tables know it by (provenance: this file).
@@ -107,20 +109,8 @@ _GENERAL_DEPTH = 3
 _ABSTRACT_ROOTS = frozenset({"abstraction.n.06", "psychological_feature.n.01", "attribute.n.02"})
 
 
-def _normal(text: str) -> str:
-    return " ".join(re.findall(r"[a-z0-9]+", str(text).lower().replace("_", " ")))
-
-
-def _singular(word: str) -> str:
-    if len(word) <= 3 or word.endswith(("ss", "us", "is")):
-        return word
-    if word.endswith("ies"):
-        return word[:-3] + "y"
-    if word.endswith(("ches", "shes", "xes", "sses")):
-        return word[:-2]
-    if word.endswith("s"):
-        return word[:-1]
-    return word
+_normal = normalise_words
+_singular = singular
 
 
 @functools.lru_cache(maxsize=1)
@@ -185,7 +175,7 @@ def _lookup(key: str) -> str | None:
 @functools.lru_cache(maxsize=8192)
 def exact_kind_of(name: str) -> str | None:
     """The kind a whole name denotes (no head-noun fallback), None when the tables lack it."""
-    from ashita.hierarchy.wordbank import HM3D_SYNONYMS  # lazy: wordbank pulls in numpy etc.
+    from ashita.eval.hm3d_vocab import HM3D_SYNONYMS  # lazy: only on a miss of the own tables
 
     key = _normal(name)
     if not key:

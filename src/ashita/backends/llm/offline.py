@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -37,8 +38,8 @@ from ashita.backends.embedding import DEFAULT_ENCODER, make_encoder
 from ashita.backends.llm.base import Query
 from ashita.backends.llm.knowledge import Knowledge, KnownSubtask, load_knowledge
 from ashita.errors import BackendError
+from ashita.text.vocab import STOP_WORDS, normalise_words
 from ashita.text.vocab import content_words as _content
-from ashita.text.vocab import normalise_words
 from ashita.text.vocab import stem as _stem
 from ashita.text.vocab import stemmed_words as _words
 
@@ -78,14 +79,18 @@ class OfflineConfig:
     derived_weight: float = 0.9
     """Match scores of activities derived from bddl are scaled by this: the hand-written ones are
     phrased as people ask and name generic items, so they win a near tie."""
+    narrow_penalty: float = 0.3
+    """A derived activity none of whose items is an everyday name loses this share of its match."""
     retrieve: int = 3
     """initial_hierarchy considers the this many best-matching activities (merging those that fit)."""
-    fit_threshold: float = 0.45
+    fit_threshold: float = 0.55
     """An activity whose match to the task is below this does not fit it: the hierarchy is then
     built from the task's own words and the scene's objects (`decompose`)."""
     scene_name_similarity: float = 0.8
     """Least item-name / scene-name cosine for a scene object to stand for an item of another kind
     name (kinds from `ashita.text.kinds` are tried first)."""
+    support_items: int = 3
+    """Most supporting items (tools, places) kept beside a step's target in initial_hierarchy."""
     min_steps: int = 2
     """Fewer fitting steps than this: further retrieved activities, then `decompose`, add more."""
     decompose_min_relevance: float = 0.35
@@ -115,7 +120,7 @@ def _kinds_in(text: str) -> frozenset[str]:
     """Kinds (`ashita.text.kinds`) of the one- and two-word phrases of `text`."""
     from ashita.text.kinds import exact_kind_of
 
-    words = [w for w in re.findall(r"[a-z]+", text.lower()) if w not in _STOP]
+    words = [w for w in re.findall(r"[a-z]+", text.lower()) if w not in STOP_WORDS]
     grams = [" ".join(words[k : k + 2]) for k in range(len(words) - 1)] + words
     return frozenset(k for k in (exact_kind_of(g) for g in grams) if k is not None)
 
@@ -181,17 +186,27 @@ class OfflineReasoner:
             ((p, item) for p, item in phrases if p), key=lambda pi: (-len(pi[0]), pi[0])
         )
         self._activity_items = [set(a.items) for a in self._activities]
-        self._act_weight = np.array(
-            [
-                self.config.derived_weight if a.source.startswith("bddl:") else 1.0
-                for a in self._activities
-            ]
-        )
+        self._act_weight = np.array([self._source_weight(a) for a in self._activities])
         # item -> indices of known subtasks that act on it (it is their target), file order.
         self._steps_on: dict[str, list[int]] = {}
         for j, sub in enumerate(self._subtasks):
             self._steps_on.setdefault(sub.items[0], []).append(j)
         self._built = True
+
+    def _source_weight(self, activity) -> float:
+        """1 for a hand-written activity; for a derived one `derived_weight`, lowered further by
+        the share of its items that are not everyday household names (word bank or hand-written
+        items): "drape the blouse over the hanger" is a narrower answer than "load the washer"."""
+        if not activity.source.startswith("bddl:"):
+            return 1.0
+        if not hasattr(self, "_everyday"):
+            from ashita.hierarchy.wordbank import load_wordbank
+
+            hand = {i for a in self._activities if a.source == "hand-written" for i in a.items}
+            self._everyday = {n.lower() for n in load_wordbank()} | hand
+        items = activity.items
+        share = sum(i.lower() in self._everyday for i in items) / max(len(items), 1)
+        return self.config.derived_weight * (1.0 - self.config.narrow_penalty * (1.0 - share))
 
     def _encode(self, texts: Sequence[str]) -> np.ndarray:
         return np.asarray(self._encoder.encode(list(texts)), dtype=np.float64)
@@ -313,24 +328,34 @@ class OfflineReasoner:
     # ------------------------------------------------------------ initial hierarchy
 
     def scene_name(self, item: str, scene: Sequence[str]) -> str | None:
-        """The scene's name for what `item` denotes: same name, same kind, or a close embedding."""
-        from ashita.text.kinds import exact_kind_of, same_kind
+        """The scene's name for what `item` denotes: the same name, else a name of the same kind
+        (`ashita.text.kinds`: exact kind, then kind through the head noun, then a close hypernym),
+        else, when the kinds cannot tell, a name whose embedding is close; None when the scene
+        holds nothing of its kind."""
+        from ashita.text.kinds import exact_kind_of, kind_of, same_kind
 
         key = _readable(item).lower()
         by_key = {_readable(n).lower(): n for n in scene}
         if key in by_key:
             return by_key[key]
-        mine = exact_kind_of(key)
+        exact, mine = exact_kind_of(key), kind_of(key)
+        if exact is not None:
+            for name in scene:
+                if exact_kind_of(name) == exact:
+                    return name
         if mine is not None:
             for name in scene:
-                if exact_kind_of(name) == mine:
+                if kind_of(name) == mine:
                     return name
-        for name in scene:
-            if same_kind(key, name):
-                return name
-        cos = self._scene_emb(scene) @ self._encode([key])[0]
+            for name in scene:
+                if same_kind(key, name):
+                    return name
+        unknown = [k for k, n in enumerate(scene) if mine is None or kind_of(n) is None]
+        if not unknown:
+            return None
+        cos = self._scene_emb(scene)[unknown] @ self._encode([key])[0]
         best = int(np.argmax(cos))
-        return scene[best] if cos[best] >= self.config.scene_name_similarity else None
+        return scene[unknown[best]] if cos[best] >= self.config.scene_name_similarity else None
 
     def _scene_emb(self, scene: Sequence[str]) -> np.ndarray:
         key = tuple(scene)
@@ -398,8 +423,11 @@ class OfflineReasoner:
                 if len(steps) >= max(cfg.min_steps, 1) and steps:
                     break
                 add(step)
+        if not steps and scene:
+            # Nothing known fits the scene: the scene object most relevant to the task.
+            steps = self.decompose(task, scene, min_relevance=-np.inf)[:1]
         if not steps:
-            # Nothing fits the scene: the best activity as known (its items may be absent here).
+            # No scene given: the best activity as known.
             for sub in self._activities[order[0]].subtasks:
                 add(
                     {
@@ -431,7 +459,9 @@ class OfflineReasoner:
                 description = re.sub(rf"\b{re.escape(item)}\b", shown, description)
         return {"description": description, "items": items, "activity": sub.activity}
 
-    def decompose(self, task: str, scene: Sequence[str] | None = None) -> list[dict]:
+    def decompose(
+        self, task: str, scene: Sequence[str] | None = None, min_relevance: float | None = None
+    ) -> list[dict]:
         """Steps built from the task's own words and the scene's objects, for a task no known
         activity fits: each object the task names, then each scene object relevant to the task
         (relevance: named in the task, in a retrieved activity, or close in embedding), acted on by
@@ -480,7 +510,8 @@ class OfflineReasoner:
         step_fit = self.subtask_scores(task)
         steps: list[dict] = []
         for k in ranked[: cfg.max_subtasks]:
-            if relevance[k] < cfg.decompose_min_relevance:
+            least = cfg.decompose_min_relevance if min_relevance is None else min_relevance
+            if relevance[k] < least:
                 break
             name = pool[k]
             item = self.resolve_item(name)
@@ -517,7 +548,8 @@ class OfflineReasoner:
             # An item already owned by an earlier step is left out (same name, same embedding: H-IB
             # could not tell the two apart), unless the step would be left with nothing.
             target = step["items"][0]
-            items = [target, *(i for i in step["items"][1:] if i not in used and i != target)][:4]
+            support = [i for i in step["items"][1:] if i not in used and i != target]
+            items = [target, *support[: self.config.support_items]]
             used.update(items)
             subtasks.append(
                 {"description": step["description"], "items": items, "target": items[0]}
