@@ -89,11 +89,18 @@ class OfflineConfig:
     scene_name_similarity: float = 0.8
     """Least item-name / scene-name cosine for a scene object to stand for an item of another kind
     name (kinds from `ashita.text.kinds` are tried first)."""
-    support_items: int = 3
-    """Most supporting items (tools, places) kept beside a step's target in initial_hierarchy."""
+    support_items: int = 0
+    """Most supporting items (tools, places; role "support") listed beside a step's target in
+    initial_hierarchy when the scene's objects are given (without them: up to 3, as known).
+    0 by default: under the paper's HTA criterion every grounded item counts
+    towards a subtask's object set, and a grounded tool makes a one-object step wrong (dev suite,
+    gt: s-rec 21.9 / s-prec 52.5 with 0, 14.6 / 35.0 with 1). The knowledge keeps them."""
+    fill_relevance: float = 1.0
+    """Besides fitting known steps, `decompose` adds a step for each scene object at least this
+    relevant to the task (1.0: the task names it)."""
     min_steps: int = 2
     """Fewer fitting steps than this: further retrieved activities, then `decompose`, add more."""
-    decompose_min_relevance: float = 0.35
+    decompose_min_relevance: float = 0.4
     """Least relevance of a scene object to the task for `decompose` to make a step of it."""
 
 
@@ -418,9 +425,13 @@ class OfflineReasoner:
                 step = self._fit_step(sub, scene)
                 if step is not None and add(step):
                     taken += 1
-        if len(steps) < cfg.min_steps:
+        if len(steps) < limit:
+            # Objects the task itself names (or that are very relevant to it) get their steps
+            # too; when too few steps fit, any object relevant enough does.
             for step in self.decompose(task, scene):
-                if len(steps) >= max(cfg.min_steps, 1) and steps:
+                if len(steps) >= limit:
+                    break
+                if len(steps) >= cfg.min_steps and step["relevance"] < cfg.fill_relevance:
                     break
                 add(step)
         if not steps and scene:
@@ -536,7 +547,14 @@ class OfflineReasoner:
                 description = re.sub(
                     rf"\b{re.escape(sub.items[0])}\b", _readable(name), sub.description
                 )
-            steps.append({"description": description, "items": [name], "activity": ""})
+            steps.append(
+                {
+                    "description": description,
+                    "items": [name],
+                    "activity": "",
+                    "relevance": round(relevance[k], 4),
+                }
+            )
         return steps
 
     def _initial_hierarchy(self, fields: dict) -> dict:
@@ -549,7 +567,8 @@ class OfflineReasoner:
             # could not tell the two apart), unless the step would be left with nothing.
             target = step["items"][0]
             support = [i for i in step["items"][1:] if i not in used and i != target]
-            items = [target, *support[: self.config.support_items]]
+            keep = self.config.support_items if scene else 3
+            items = [target, *support[:keep]]
             used.update(items)
             subtasks.append(
                 {"description": step["description"], "items": items, "target": items[0]}
