@@ -145,7 +145,7 @@ def test_initial_hierarchy_is_guided_by_retrieved_examples_and_vocabulary(reason
     token = guided._SCENE.set(("sink", "sofa", "fridge"))
     try:
         assert initial_hierarchy(llm, "wash the dishes after dinner") == [
-            {"description": "rinse the plates", "items": ["sink"]}
+            {"description": "rinse the plates", "items": ["sink"], "roles": ["target"]}
         ]
     finally:
         guided._SCENE.reset(token)
