@@ -11,9 +11,11 @@ from ashita.hierarchy.references import (
     Relation,
     antecedents,
     bind_back_references,
+    llm_parses,
     parse_reference,
     parse_with_llm,
     reference_from_json,
+    step_parse,
 )
 
 CASES = [
@@ -200,13 +202,15 @@ def test_bind_back_references_gives_the_antecedent_item():
 
 
 class _FakeLLM:
+    spec = "fake"
+
     def __init__(self, answer: str):
-        self.answer = answer
+        self.reply = answer
         self.prompts: list[str] = []
 
-    def complete(self, prompt: str) -> str:
-        self.prompts.append(prompt)
-        return self.answer
+    def answer(self, query) -> str:
+        self.prompts.append(query.prompt)
+        return self.reply
 
 
 def test_llm_parse_is_used_when_valid_and_rules_otherwise():
@@ -216,11 +220,25 @@ def test_llm_parse_is_used_when_valid_and_rules_otherwise():
     assert ref.head == "lamp" and ref.relations == (Relation("on", ("nightstand",)),)
     assert "the lamp that sits on the nightstand" in llm.prompts[0]
     bad = _FakeLLM('{"head": "lamp", "relations": [{"kind": "levitating", "landmarks": ["x"]}]}')
-    assert parse_with_llm("go to the lamp by the bed", bad) == parse_reference(
-        "go to the lamp by the bed"
-    )
+    text = "go to the lamp by the bed"
+    assert parse_with_llm(text, bad) == parse_reference(text)
     assert parse_with_llm("go to the sink", _FakeLLM("not json")).head == "sink"
-    assert parse_with_llm("go to the sink", object()).head == "sink"  # no completion: rules
+
+
+def test_offline_reasoner_falls_back_to_the_rules():
+    from ashita.backends.llm import make_llm
+
+    llm = make_llm("offline")
+    text = "walk over to the lamp between the bed and the wardrobe"
+    assert parse_with_llm(text, llm) == parse_reference(text)
+
+
+def test_llm_parses_are_used_by_step_parse_inside_the_block():
+    h = TaskHierarchy(tasks=(Task("t", "x", (Subtask("t.s0", "go to the odd thing"),)),))
+    llm = _FakeLLM(json.dumps({"head": "lamp", "relations": []}))
+    with llm_parses(h, llm):
+        assert step_parse("go to the odd thing").head == "lamp"
+    assert step_parse("go to the odd thing").head != "lamp"
 
 
 @pytest.mark.parametrize(

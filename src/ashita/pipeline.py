@@ -21,7 +21,7 @@ from ashita.backends.llm import LLM
 from ashita.data import PrimitiveSet, TaskHierarchy
 from ashita.errors import AshitaError, ConfigError
 from ashita.hierarchy.absence import AbsenceConfig, Assessment, apply_absence, assess_groundings
-from ashita.hierarchy.references import bind_back_references
+from ashita.hierarchy.references import bind_back_references, llm_parses
 from ashita.hierarchy.refine import (
     RefineConfig,
     Refinement,
@@ -131,6 +131,23 @@ def run_pipeline(
 ) -> PipelineResult:
     """Run the loop from a hierarchy (from `initial_hierarchy` or given, in grounding mode)."""
     config = config or PipelineConfig()
+    args = (prims, hierarchy, encoder, llm, config, mode, wordbank, progress)
+    if config.scene.context.llm_parse and config.scene.grounding is GroundingStrategy.CONTEXT:
+        with llm_parses(hierarchy, llm):  # the given steps' texts, parsed by the LLM (issue 13)
+            return _run_pipeline(*args)
+    return _run_pipeline(*args)
+
+
+def _run_pipeline(
+    prims: PrimitiveSet,
+    hierarchy: TaskHierarchy,
+    encoder: TextEncoder,
+    llm: LLM,
+    config: PipelineConfig,
+    mode: Mode,
+    wordbank: WordBank | None,
+    progress: Progress | None,
+) -> PipelineResult:
     if config.iterations < 1:
         raise AshitaError(f"iterations must be at least 1, got {config.iterations}")
     if mode is Mode.GROUNDING:

@@ -83,6 +83,9 @@ class ContextConfig:
     """Use the relations of a step's text to landmarks ("the lamp on the nightstand"), its
     superlatives ("the nearest bin") and left/right/behind frames (`hierarchy.references`,
     `hierarchy.predicates`); needs the scene's text encoder to find landmarks."""
+    llm_parse: bool = False
+    """Parse the step texts with the pipeline's LLM instead of the rules (`references.
+    parse_with_llm`; falls back to the rules per step; the offline reasoner always uses the rules)."""
     relation_weight: float = 1.0
     """Weight of the relation and superlative log-degrees against the instance log-probabilities."""
     landmark_floor: float = 0.9
@@ -418,11 +421,11 @@ def prefer_heads(
 
 def step_references(index: EntityIndex) -> dict[str, Reference]:
     """Subtask id -> the parsed reference of its description (vocabulary: word bank + item names)."""
-    from ashita.hierarchy.references import default_vocabulary, parse_reference
+    from ashita.hierarchy.references import default_vocabulary, step_parse
 
     vocab = default_vocabulary().add(n for n in index.item_names)
     return {
-        sub.id: parse_reference(sub.description, vocab)
+        sub.id: step_parse(sub.description, vocab)
         for task in index.hierarchy.tasks
         for sub in task.subtasks
     }

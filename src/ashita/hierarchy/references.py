@@ -6,8 +6,10 @@ window", "the lamp between the bed and the wardrobe", "the shelf with the books"
 `Reference`; `ashita.hierarchy.relational` grounds it (geometry in `ashita.hierarchy.predicates`).
 
 The parser is rule-based and deterministic (measured on the benchmark's relational suite, see
-docs/grounding-relations.md); `parse_with_llm` asks an LLM backend for the same structure when one is
-given and falls back to the rules when its answer is unusable.
+docs/grounding-relations.md); `parse_with_llm` asks an LLM backend for the same structure and falls
+back to the rules when its answer is unusable. With `ContextConfig.llm_parse` the pipeline parses the
+steps with its LLM (`llm_parses`); the offline reasoner does not know the question, so offline runs
+use the rules.
 
 Rules, in order:
   1. Object mentions are the longest runs of words naming a known object (the word bank's names and
@@ -30,9 +32,11 @@ Rules, in order:
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import json
 import re
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -390,30 +394,103 @@ def _markers(
 # --------------------------------------------------------------------------------------------------
 # LLM-backed parse
 
-PARSE_QUESTION = (
+PARSE_QUESTION = "parse_reference"
+PARSE_PROMPT = (
     "Parse a robot's step into the object it acts on (the head), the landmark objects that locate "
-    "it and their relations. Relation kinds: " + ", ".join(RELATION_KINDS) + ". Answer JSON: "
-    '{"head": str or null, "relations": [{"kind": str, "landmarks": [str, ...]}], '
-    '"pronoun": str or null, "other": bool, "superlative": "nearest"|"farthest"|null, '
-    '"revisit": bool, "attributes": [str]}. Step: '
+    "it and their relations. Relation kinds: {kinds} (read 'head KIND landmark'; 'with': the "
+    "landmark is on or in the head). 'pronoun': the word when the head is only 'it', 'this', "
+    "'there', ... (then head is null); 'other': the text says other / another / a second; "
+    "'superlative': nearest / farthest; 'revisit': again / back to / return to; 'attributes': "
+    "colour and material words of the head.\n\nStep: {text}\n\nAnswer as JSON: "
+    '{{"head": str or null, "relations": [{{"kind": str, "landmarks": [str, ...]}}], '
+    '"pronoun": str or null, "other": bool, "superlative": "nearest" or "farthest" or null, '
+    '"revisit": bool, "attributes": [str]}}'
 )
+
+_PARSE_SCHEMA = {
+    "type": "object",
+    "properties": {
+        "head": {"type": ["string", "null"]},
+        "relations": {
+            "type": "array",
+            "items": {
+                "type": "object",
+                "properties": {
+                    "kind": {"type": "string", "enum": list(RELATION_KINDS)},
+                    "landmarks": {
+                        "type": "array",
+                        "minItems": 1,
+                        "maxItems": 2,
+                        "items": {"type": "string", "minLength": 1},
+                    },
+                },
+                "required": ["kind", "landmarks"],
+            },
+        },
+        "pronoun": {"type": ["string", "null"]},
+        "other": {"type": "boolean"},
+        "superlative": {"type": ["string", "null"]},
+        "revisit": {"type": "boolean"},
+        "attributes": {"type": "array", "items": {"type": "string"}},
+    },
+    "required": ["head", "relations"],
+}
 
 
 def parse_with_llm(text: str, llm: Any, vocabulary: Vocabulary | None = None) -> Reference:
-    """Ask `llm` (anything with `complete(prompt) -> str`) for the parse; rules when it fails.
+    """Ask an LLM backend (`ashita.backends.llm.LLM`) for the parse; the rules when it fails.
 
-    The answer is validated field by field; a malformed answer, an unknown relation kind or a backend
-    without free-form completion falls back to `parse_reference`.
+    The answer is schema-checked and then validated field by field; an invalid answer, an unknown
+    relation kind, a backend error or a backend that does not know the question (the offline
+    reasoner) falls back to `parse_reference`.
     """
+    from ashita.backends.llm.base import Query, ask
+    from ashita.errors import AshitaError
+
     rules = parse_reference(text, vocabulary)
-    complete = getattr(llm, "complete", None)
-    if complete is None:
-        return rules
+    query = Query(
+        name=PARSE_QUESTION,
+        prompt=PARSE_PROMPT.format(kinds=", ".join(RELATION_KINDS), text=json.dumps(text)),
+        schema=_PARSE_SCHEMA,
+        fields={"text": text},
+    )
     try:
-        answer = json.loads(complete(PARSE_QUESTION + json.dumps(text)))
-    except Exception:  # noqa: BLE001 - any backend or JSON failure means: use the rules
+        answer = ask(llm, query, retries=1)
+    except (AshitaError, ValueError, TypeError, KeyError):
         return rules
-    return reference_from_json(answer, text) or rules
+    parsed = reference_from_json(answer, text)
+    if parsed is None:
+        return rules
+    return replace(parsed, carried=rules.carried, others=rules.others)
+
+
+# Parses given by an LLM for the current run (text -> Reference); `step_parses` reads them.
+_LLM_PARSES: contextvars.ContextVar[dict[str, Reference] | None] = contextvars.ContextVar(
+    "ashita_llm_parses", default=None
+)
+
+
+@contextlib.contextmanager
+def llm_parses(hierarchy, llm: Any) -> Iterator[dict[str, Reference]]:
+    """Within the block, step texts of `hierarchy` parse with `llm` (`parse_with_llm`), once each."""
+    parses = {}
+    vocab = default_vocabulary().add(i.name for _, _, i in hierarchy.items())
+    for _, sub in hierarchy.subtasks():
+        if sub.description not in parses:
+            parses[sub.description] = parse_with_llm(sub.description, llm, vocab)
+    token = _LLM_PARSES.set(parses)
+    try:
+        yield parses
+    finally:
+        _LLM_PARSES.reset(token)
+
+
+def step_parse(text: str, vocabulary: Vocabulary | None = None) -> Reference:
+    """The LLM's parse of `text` inside `llm_parses`, else the rules'."""
+    given = _LLM_PARSES.get()
+    if given is not None and text in given:
+        return given[text]
+    return parse_reference(text, vocabulary)
 
 
 def reference_from_json(obj: Any, text: str) -> Reference | None:
@@ -485,7 +562,7 @@ def bind_back_references(hierarchy, vocabulary: Vocabulary | None = None):
     vocab = vocab.add(i.name for _, _, i in hierarchy.items())
     tasks = []
     for task in hierarchy.tasks:
-        refs = [parse_reference(sub.description, vocab) for sub in task.subtasks]
+        refs = [step_parse(sub.description, vocab) for sub in task.subtasks]
         links = antecedents(refs)
         subtasks = list(task.subtasks)
         for k, link in enumerate(links):
