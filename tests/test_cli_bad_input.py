@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,15 +13,7 @@ from ashita.cli.main import main
 from ashita.data import PrimitiveSet, save_scene
 from ashita.data.hierarchy import TaskHierarchy
 from ashita.errors import FormatError
-from scene_fixtures import kitchen_bathroom, write_scene_by_hand
 from test_cli_commands import HIERARCHY, run_error, write_json
-
-
-@pytest.fixture()
-def scene_dir(tmp_path: Path) -> Path:
-    prims, _ = kitchen_bathroom()
-    write_scene_by_hand(prims, tmp_path / "scene")
-    return tmp_path / "scene"
 
 
 def test_grounded_output_has_every_contract_key_even_when_nothing_grounds(tmp_path):

@@ -10,7 +10,6 @@ import pytest
 
 from ashita.cli.main import main
 from ashita.data import load_hierarchy, load_scene, load_scene_graph
-from scene_fixtures import kitchen_bathroom, write_scene_by_hand
 
 HIERARCHY = {
     "format": "ashita.hierarchy/1",
@@ -45,13 +44,6 @@ HIERARCHY = {
         },
     ],
 }
-
-
-@pytest.fixture()
-def scene_dir(tmp_path: Path) -> Path:
-    prims, _ = kitchen_bathroom()
-    write_scene_by_hand(prims, tmp_path / "scene")
-    return tmp_path / "scene"
 
 
 def write_json(path: Path, obj) -> Path:

@@ -8,8 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ashita.backends.embedding import make_encoder, normalise_rows
-from ashita.backends.llm import make_llm
+from ashita.backends.embedding import normalise_rows
 from ashita.data import PrimitiveSet, TaskHierarchy
 from ashita.eval.baselines import (
     FlatSceneGraphLLM,
@@ -28,16 +27,6 @@ from ashita.eval.metrics import score_grounding_case
 from ashita.eval.world import HouseConfig, ReferenceStep, SceneObject, Setting, TaskCase
 from ashita.hierarchy.wordbank import WordBank
 from ashita.pipeline import Mode
-
-
-@pytest.fixture(scope="module")
-def encoder():
-    return make_encoder()
-
-
-@pytest.fixture(scope="module")
-def llm():
-    return make_llm("offline")
 
 
 def _prims(encoder, words, centers, extents) -> PrimitiveSet:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ashita.backends.embedding import make_encoder
 from ashita.backends.llm import make_llm
 from ashita.eval.cases import RelationalSuiteConfig, build_relational_suite, load_case, write_case
 from ashita.eval.methods import get_method
@@ -68,11 +67,6 @@ def test_reference_kinds_agree_with_the_house(house, tasks):
 def test_tasks_are_deterministic(house, tasks):
     again = make_relational_tasks(house, np.random.default_rng(3), 6)
     assert [t.to_json() for t in again] == [t.to_json() for t in tasks]
-
-
-@pytest.fixture(scope="module")
-def encoder():
-    return make_encoder()
 
 
 @pytest.fixture(scope="module")

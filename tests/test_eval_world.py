@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ashita.backends.embedding import DEFAULT_ENCODER, make_encoder
+from ashita.backends.embedding import DEFAULT_ENCODER
 from ashita.errors import FormatError
 from ashita.eval.cases import (
     TASKS_FILE,
@@ -39,11 +39,6 @@ from ashita.eval.world import (
 )
 
 SEEDS = range(8)
-
-
-@pytest.fixture(scope="module")
-def encoder():
-    return make_encoder(DEFAULT_ENCODER)
 
 
 @pytest.fixture(scope="module")

@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
-from ashita.backends.embedding import make_encoder
 from ashita.data import Item, PrimitiveSet, Subtask, Task, TaskHierarchy
 from ashita.hierarchy.context import ContextConfig, choose_instances, load_rooms, mentioned_room
 from ashita.hierarchy.scene_update import (
@@ -17,11 +15,6 @@ from scene_fixtures import kitchen_bathroom
 
 CONTEXT = SceneUpdateConfig(grounding=GroundingStrategy.CONTEXT)
 PAPER = SceneUpdateConfig(grounding=GroundingStrategy.PAPER)
-
-
-@pytest.fixture(scope="module")
-def encoder():
-    return make_encoder()
 
 
 def twin_tasks() -> TaskHierarchy:

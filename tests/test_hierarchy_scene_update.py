@@ -7,7 +7,6 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ashita.backends.embedding import make_encoder
 from ashita.data import Item, Layer, PrimitiveSet, Subtask, Task, TaskHierarchy
 from ashita.hierarchy.bottom_up import (
     BottomUpConfig,
@@ -26,11 +25,6 @@ from ashita.hierarchy.spatial import spatial_likelihood, spatial_relevance
 from scene_fixtures import dinner_and_bathroom, kitchen_bathroom
 
 PAPER = SceneUpdateConfig(grounding=GroundingStrategy.PAPER)
-
-
-@pytest.fixture(scope="module")
-def encoder():
-    return make_encoder()
 
 
 def object_of(prims: PrimitiveSet, owners: np.ndarray, primitive_ids) -> set[int]:

@@ -20,7 +20,6 @@ from ashita.backends.llm.guided import (
     current_vocabulary,
     scene_context,
 )
-from ashita.backends.llm.offline import OfflineReasoner
 from ashita.backends.llm.questions import (
     build_query,
     initial_hierarchy,
@@ -42,11 +41,6 @@ class Scripted:
     def answer(self, query: Query) -> str:
         self.asked.append(query)
         return self.answers.pop(0) if len(self.answers) > 1 else self.answers[0]
-
-
-@pytest.fixture(scope="module")
-def reasoner():
-    return OfflineReasoner()
 
 
 def _guided(reasoner, answers):

@@ -26,11 +26,6 @@ from ashita.backends.llm.questions import (
 from ashita.errors import FormatError
 
 
-@pytest.fixture(scope="module")
-def reasoner():
-    return OfflineReasoner()
-
-
 def _items(hierarchy):
     return {item for sub in hierarchy for item in sub["items"]}
 

@@ -8,8 +8,6 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ashita.backends.embedding import make_encoder
-from ashita.backends.llm import make_llm
 from ashita.data import Item, Subtask, Task, TaskHierarchy
 from ashita.hierarchy.refine import RefineConfig, refine_hierarchy, suggest_items
 from ashita.hierarchy.scene_update import scene_hierarchy_update
@@ -17,16 +15,6 @@ from ashita.hierarchy.spatial import apply_groundings, item_spatial_priors
 from ashita.hierarchy.wordbank import WordBank
 from ashita.pipeline import Mode, PipelineConfig, run_pipeline
 from scene_fixtures import dinner_and_bathroom, kitchen_bathroom
-
-
-@pytest.fixture(scope="module")
-def encoder():
-    return make_encoder()
-
-
-@pytest.fixture(scope="module")
-def llm():
-    return make_llm("offline")
 
 
 class ScriptedLLM:

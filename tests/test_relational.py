@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ashita.backends.embedding import make_encoder
 from ashita.data import Item, PrimitiveSet, Subtask, Task, TaskHierarchy
 from ashita.hierarchy.context import ContextConfig
 from ashita.hierarchy.references import parse_reference
@@ -67,11 +66,6 @@ def test_nearest_is_measured_from_the_previous_step():
     slots[1] = slot(1, "trash can", "find the farthest trash can", [[0, 0, 0], [9, 0, 0]])
     picks, _ = choose_with_relations(slots, sigma=1.0, cap=4.5, refine_steps=5)
     assert picks[1] == 0
-
-
-@pytest.fixture(scope="module")
-def encoder():
-    return make_encoder()
 
 
 def lamp_scene(encoder) -> PrimitiveSet:

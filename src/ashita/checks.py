@@ -43,6 +43,7 @@ def integer(name: str, value: object, low: int | None = None, high: int | None =
     """`value` is an int (not a bool) in [low, high]."""
     if not isinstance(value, Integral) or isinstance(value, bool):
         raise ConfigError(f"{name} must be an integer, got {value!r}")
+    value = int(value)
     if low is not None and value < low:
         raise ConfigError(f"{name} must be at least {low}, got {value}")
     if high is not None and value > high:

@@ -105,8 +105,8 @@ def subtree_docs(config_cls: type, prefix: tuple[str, ...] = ()) -> dict[tuple[s
     docs = field_docs(config_cls)
     for name, tp in field_types(config_cls).items():
         if is_config_class(tp):
-            out[(*prefix, name)] = docs.get(name, "")
-            out.update(subtree_docs(tp, (*prefix, name)))
+            out[prefix + (name,)] = docs.get(name, "")
+            out.update(subtree_docs(tp, prefix + (name,)))
     return out
 
 

@@ -174,6 +174,7 @@ def _run_pipeline(
         scene = scene_hierarchy_update(prims, hierarchy, encoder, config.scene, priors)
         if not assessing:
             return scene, apply_groundings(hierarchy, scene.groundings)
+        assert wordbank is not None  # built above whenever absence is assessed
         assessment = assess_groundings(
             scene,
             hierarchy,
@@ -198,6 +199,7 @@ def _run_pipeline(
         if config.refinement:
             if progress:
                 progress(iteration, config.iterations, "hierarchy refinement")
+            assert wordbank is not None  # built above whenever refinement is on
             suggestions = suggest_items(
                 scene.pruned_by_subtask, prims, wordbank, current, refine_config
             )
@@ -209,7 +211,7 @@ def _run_pipeline(
         log.append(_log_entry(iteration, grounded, scene, refinement))
         key = _grounding_key(scene)
         changed = refinement is not None and refinement.changed
-        if changed:
+        if changed and refinement is not None:
             current = refinement.hierarchy
         elif key == previous_key:
             break  # neither the hierarchy nor the groundings changed: a fixed point

@@ -196,7 +196,8 @@ def read_hovsg_map(source: str | os.PathLike, source_config: str | None = None) 
     root = Path(source)
     objects_dir = find_objects_dir(root)
     files = sorted(objects_dir.glob("*.json"), key=lambda p: _natural_key(p.stem))
-    centers, extents, features, labels, names = [], [], [], [], []
+    centers, extents, labels, names = [], [], [], []
+    features: list[np.ndarray | None] = []
     for file in files:
         try:
             meta = json.loads(file.read_text(encoding="utf-8"))

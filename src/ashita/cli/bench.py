@@ -6,6 +6,7 @@ import argparse
 import os
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 from ashita.backends.embedding import DEFAULT_ENCODER
@@ -184,7 +185,7 @@ def run(args: argparse.Namespace) -> int:
     return failure_exit(report.errors, out)
 
 
-def failure_exit(errors: list[dict], out: Path) -> int:
+def failure_exit(errors: Sequence[dict], out: Path) -> int:
     """0 when every cell ran; else 1, naming the failed cells (a few) and why on stderr."""
     if not errors:
         return 0

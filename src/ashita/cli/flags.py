@@ -285,7 +285,7 @@ def _add_leaf(group: argparse._ArgumentGroup, leaf: Leaf) -> None:
         return
     parse, metavar, choices = _scalar_parser(leaf.type)
     nargs: int | str | None = None
-    args = getattr(leaf.type, "__args__", ())
+    args: tuple[Any, ...] = getattr(leaf.type, "__args__", ())
     if getattr(leaf.type, "__origin__", None) is tuple:
         nargs = "*" if len(args) == 2 and args[1] is Ellipsis else len(args)
         parse, metavar, choices = _scalar_parser(args[0])

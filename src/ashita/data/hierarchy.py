@@ -26,8 +26,8 @@ ITEM_ROLES = ("target", "support")
 class Grounding:
     """Where an entity of the hierarchy is in the scene."""
 
-    center: tuple[float, float, float]
-    extent: tuple[float, float, float]
+    center: tuple[float, ...]
+    extent: tuple[float, ...]
     radius: float
     confidence: float
     primitives: tuple[int, ...] = ()

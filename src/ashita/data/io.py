@@ -133,6 +133,7 @@ def json_depth(obj: Any) -> int:
     stack = [(obj, 1)]
     while stack:
         value, depth = stack.pop()
+        children: Any
         if isinstance(value, dict):
             children = value.values()
         elif isinstance(value, list):
@@ -155,7 +156,7 @@ def read_json(path: str | os.PathLike, limit: int = MAX_JSON_BYTES) -> Any:
     return parse_json(text, path)
 
 
-def require(condition: bool, path: str | os.PathLike, message: str) -> None:
+def require(condition: object, path: str | os.PathLike, message: str) -> None:
     """Raise a FormatError `path: message` unless `condition` holds."""
     if not condition:
         raise FormatError(f"{path}: {message}")

@@ -36,8 +36,8 @@ class SceneNode:
     id: str
     layer: Layer
     name: str
-    center: tuple[float, float, float]
-    extent: tuple[float, float, float]
+    center: tuple[float, ...]
+    extent: tuple[float, ...]
     confidence: float = 1.0
     entity: str | None = None
     parent: str | None = None

@@ -51,8 +51,8 @@ class MapObject:
 
     id: int
     label: str
-    center: tuple[float, float, float]
-    extent: tuple[float, float, float]
+    center: tuple[float, ...]
+    extent: tuple[float, ...]
     primitives: tuple[int, ...]
     confidence: float
     """Mean cosine similarity between the members' features and the label's embedding."""
@@ -151,7 +151,7 @@ def object_map(
     else:
         component = np.arange(rows.size)
     # Number objects by their first primitive so that ids do not depend on scipy's labelling.
-    first_row = {}
+    first_row: dict[int, int] = {}
     for k, comp in enumerate(component.tolist()):
         first_row.setdefault(comp, k)
     objects = []

@@ -94,7 +94,7 @@ class StepOutcome:
     """A subtask with a target box was predicted for this step."""
     correct: bool
     target_perceived: bool
-    predicted_center: tuple[float, float, float] | None = None
+    predicted_center: tuple[float, ...] | None = None
     relational: bool = False
     """The step's text picks its target by a relation, a back-reference or "the other"
     (`eval.world_relational`)."""
@@ -179,10 +179,10 @@ def score_grounding(
     by_id = {o.id: o for o in objects}
     missing = set(missing_object_ids)
     target_of_step: dict[str, Subtask] = {}
-    for _, sub in predicted.subtasks():
-        step_id = sub.id if subtask_to_step is None else subtask_to_step.get(sub.id)
+    for _, candidate in predicted.subtasks():
+        step_id = candidate.id if subtask_to_step is None else subtask_to_step.get(candidate.id)
         if step_id is not None and step_id not in target_of_step:
-            target_of_step[step_id] = sub
+            target_of_step[step_id] = candidate
     outcomes: list[StepOutcome] = []
     tasks_correct = 0
     for task in tasks:

@@ -42,7 +42,7 @@ from ashita.hierarchy.wordbank import WordBank
 from ashita.pipeline import Mode
 
 
-def room_of(center: tuple[float, float, float], rooms) -> str | None:
+def room_of(center: tuple[float, ...], rooms) -> str | None:
     """Id of the room rectangle holding a point (first in order), None outside all."""
     for room in rooms:
         if (
@@ -130,7 +130,7 @@ def offline_picks(reasoner: Any, fields: dict) -> list[int]:
                 )
                 for k in cand
             ]
-            best = cand[int(np.argmin(cost))]
+            best = cand[int(np.argmin(np.asarray(cost, dtype=float)))]
         elif picks:
             prev = centers[ids.index(picks[-1])]
             best = cand[int(np.argmin([np.linalg.norm(centers[k] - prev) for k in cand]))]

@@ -63,7 +63,7 @@ class Row:
 class BenchReport:
     rows: tuple[Row, ...]
     per_case: tuple[dict[str, Any], ...]
-    errors: tuple[dict[str, str], ...]
+    errors: tuple[dict[str, Any], ...]
     meta: dict[str, Any]
 
     def to_json(self) -> dict[str, Any]:
@@ -156,13 +156,13 @@ def summarise(
                             }
                         )
                     if mode is Mode.GROUNDING:
-                        score = score_grounding_case(predicted, case)
-                        g_scores.append(score)
-                        entry["grounding"] = score.to_json()
+                        g_score = score_grounding_case(predicted, case)
+                        g_scores.append(g_score)
+                        entry["grounding"] = g_score.to_json()
                     else:
-                        score = score_task_analysis_case(predicted, case)
-                        t_scores.append(score)
-                        entry["task_analysis"] = score.to_json()
+                        t_score = score_task_analysis_case(predicted, case)
+                        t_scores.append(t_score)
+                        entry["task_analysis"] = t_score.to_json()
                         target = score_task_analysis_case(predicted, case, use_target_only=True)
                         tt_scores.append(target)
                         entry["task_analysis_target"] = target.to_json()
@@ -222,8 +222,8 @@ def markdown(report: BenchReport) -> str:
                         r.setting,
                         r.method,
                         *(_pct(getattr(r.grounding, attr)) for _, attr in GROUNDING_COLUMNS),
-                        str(r.grounding.steps),
-                        str(r.grounding.tasks),
+                        str(r.grounding.steps),  # type: ignore[union-attr]  # rows filtered on it
+                        str(r.grounding.tasks),  # type: ignore[union-attr]  # rows filtered on it
                     ]
                     for r in g_rows
                 ],
@@ -257,9 +257,9 @@ def markdown(report: BenchReport) -> str:
                             else "–"
                             for _, attr in TASK_ANALYSIS_COLUMNS
                         ),
-                        str(r.task_analysis.correct),
-                        str(r.task_analysis.incorrect),
-                        str(r.task_analysis.missed),
+                        str(r.task_analysis.correct),  # type: ignore[union-attr]  # rows filtered on it
+                        str(r.task_analysis.incorrect),  # type: ignore[union-attr]  # rows filtered on it
+                        str(r.task_analysis.missed),  # type: ignore[union-attr]  # rows filtered on it
                     ]
                     for r in t_rows
                 ],

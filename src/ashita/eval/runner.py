@@ -396,7 +396,7 @@ class _ProgressBar:
         self.enabled = enabled
         self.total = total
         self.completed = completed
-        self._progress = None
+        self._progress: Any = None
         self._task = None
 
     def __enter__(self) -> _ProgressBar:

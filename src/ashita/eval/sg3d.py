@@ -33,7 +33,7 @@ import os
 import warnings
 from collections.abc import Collection
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -102,7 +102,7 @@ def read_scene_objects(path: str | os.PathLike) -> dict[str, list[SceneObject]]:
             require(bool(np.all(extent >= 0)), path, f"{where}: extent must be non-negative")
             parsed.append(
                 SceneObject(
-                    id=int(oid),
+                    id=cast(int, oid),
                     label=str(o["label"]),
                     center=tuple(
                         float(v) for v in as_vector3(o["center"], path, f"{where} center")
@@ -134,7 +134,7 @@ def read_id_map(path: str | os.PathLike) -> dict[int, int]:
         require(
             src is not None and dst is not None, path, f"entry '{key}' is not [object_id, label]"
         )
-        mapping[int(src)] = int(dst)
+        mapping[cast(int, src)] = cast(int, dst)
     return mapping
 
 
@@ -180,7 +180,7 @@ def load_sg3d(
             steps: list[ReferenceStep] | None = []
             tid = f"t{len(tasks):03d}"
             for j, step in enumerate(task["action_steps"]):
-                target = int(_as_int(step["target_id"]))  # validated by read_sg3d_tasks
+                target = cast(int, _as_int(step["target_id"]))  # validated by read_sg3d_tasks
                 if id_map is not None:
                     target = id_map.get(target, -1)
                 obj = by_id.get(target)
@@ -191,6 +191,7 @@ def load_sg3d(
                         )
                     steps = None
                     break
+                assert steps is not None
                 steps.append(
                     ReferenceStep(
                         id=f"{tid}.s{j}",

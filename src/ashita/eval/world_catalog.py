@@ -37,7 +37,7 @@ class ObjectSpec:
     """One object label of the catalogue."""
 
     label: str
-    size: tuple[float, float, float]
+    size: tuple[float, ...]
     """Width along the wall, depth, height (metres)."""
     parts: tuple[str, ...]
     """Names of visible parts, used for part primitives in the realistic setting."""
@@ -59,7 +59,7 @@ class Placement:
     support: str | None = None
     near: str | None = None
     height: float | None = None
-    size: tuple[float, float, float] | None = None
+    size: tuple[float, ...] | None = None
 
 
 @dataclass(frozen=True)

@@ -75,8 +75,8 @@ class SceneObject:
 
     id: int
     label: str
-    center: tuple[float, float, float]
-    extent: tuple[float, float, float]
+    center: tuple[float, ...]
+    extent: tuple[float, ...]
     room: str | None = None
     support: int | None = None
     """Id of the object it stands on or in (None for floor, wall and ceiling objects)."""
@@ -321,7 +321,7 @@ class _Placer:
         if place == "wall_mounted":
             return self._place_mounted(label, size, float(placement.height or 1.5))
         room_lo, room_hi = np.asarray(self.room.min_xy), np.asarray(self.room.max_xy)
-        near = None
+        near: SceneObject | None = None
         if place == "near":
             candidates = [
                 o for o in self.objects if o.room == self.room.id and o.label == placement.near
@@ -334,7 +334,7 @@ class _Placer:
                 rect = self._against_wall(size)
             else:
                 wd = size[:2] if self.rng.random() < 0.5 else size[1::-1]
-                if place == "near":
+                if place == "near" and near is not None:
                     lo = self._beside(near, wd)
                 elif place == "center":
                     mid = (room_lo + room_hi) / 2 + self.rng.normal(0.0, 0.2, size=2)

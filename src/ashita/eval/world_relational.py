@@ -273,6 +273,8 @@ def relational_task(
                 continue
             o = fresh[int(rng.integers(len(fresh)))]
             ref = _first_mention(rel, o, used_labels - {o.label}, rng)
+        elif prev is None:  # never: only the first step has no previous target
+            continue
         elif move == "pronoun" and steps[-1].kind != "pronoun":
             ref = _Ref("pronoun", prev, _PRONOUN[int(rng.integers(len(_PRONOUN)))])
         elif move == "revisit":
@@ -286,12 +288,14 @@ def relational_task(
             labels = sorted({o.label for o in rel.objects} - used_labels - _NO_TARGET)
             rng.shuffle(labels)
             for label in labels:
-                o = rel.nearest_to(label, np.asarray(prev.center))
-                far = o is None or np.linalg.norm(np.subtract(o.center, prev.center)[:2]) > 5.0
-                if not far and o.id != prev.id:
+                near = rel.nearest_to(label, np.asarray(prev.center))
+                if near is None:
+                    continue
+                far = np.linalg.norm(np.subtract(near.center, prev.center)[:2]) > 5.0
+                if not far and near.id != prev.id:
                     t = _FIRST["nearest"][int(rng.integers(len(_FIRST["nearest"])))]
                     go = _GO[int(rng.integers(len(_GO)))]
-                    ref = _Ref("nearest", o, t.format(go=go, x=readable(label)))
+                    ref = _Ref("nearest", near, t.format(go=go, x=readable(label)))
                     break
         elif move == "other":
             for c in reversed(chains):

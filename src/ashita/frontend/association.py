@@ -161,7 +161,7 @@ class PrimitiveMap:
             scores[rows, cols] -= cfg.w_distance * gaps
         if self.matcher is not None and cfg.w_visual != 0:
             stored = {j: self.primitives[j].stored_keypoints() for j in np.unique(cols)}
-            for i, j in zip(rows, cols, strict=True):
+            for i, j in zip(rows.tolist(), cols.tolist(), strict=True):
                 mine, theirs = new[i].keypoints, stored[j]
                 if mine is not None and theirs is not None and len(mine) and len(theirs):
                     scores[i, j] += cfg.w_visual * self.matcher.match_scores(mine, theirs).sum()

@@ -92,7 +92,7 @@ class ORBMatcher:
             cfg = self.config
             patch = max(9, int(round(cfg.patch_size_at_640 * width / 640)))
             count = max(50, int(cfg.features_at_640 * height * width / (640 * 480)))
-            self._orb[(height, width)] = self._cv2.ORB_create(
+            self._orb[(height, width)] = self._cv2.ORB_create(  # type: ignore[attr-defined]
                 nfeatures=count,
                 scaleFactor=1.2,
                 nlevels=8 if width >= 320 else 4,
@@ -157,14 +157,14 @@ class LightGlueMatcher:
         self.config = config
         self._torch = torch
         self._disk = KF.DISK()
-        state = torch.load(config.disk_weights, map_location="cpu")
+        state = torch.load(str(config.disk_weights), map_location="cpu")
         self._disk.load_state_dict(
             state.get("extractor", state) if isinstance(state, dict) else state
         )
         self._disk.to(config.device).eval()
         self._glue = KF.LightGlue("disk", weights=None)
         self._glue.load_state_dict(
-            torch.load(config.lightglue_weights, map_location="cpu"), strict=False
+            torch.load(str(config.lightglue_weights), map_location="cpu"), strict=False
         )
         self._glue.to(config.device).eval()
 

@@ -15,6 +15,7 @@ import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -101,7 +102,7 @@ class BoxWorld:
         return cls(mins, maxs, tuple(str(lab) for lab in labels), ids, shell_min, shell_max)
 
     @classmethod
-    def from_primitives(cls, prims: PrimitiveSet, **kwargs: float | bool) -> BoxWorld:
+    def from_primitives(cls, prims: PrimitiveSet, **kwargs: Any) -> BoxWorld:
         """The boxes of a primitive set (labels required: they become the ground-truth labels)."""
         if prims.labels is None or any(lab is None for lab in prims.labels):
             raise AshitaError(f"scene '{prims.name}': every primitive needs a label to be rendered")

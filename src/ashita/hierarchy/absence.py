@@ -128,7 +128,7 @@ def _canonical(name: str) -> str:
 def same_kind(a: str, b: str) -> bool:
     """Whether two names denote the same kind of object (`ashita.text.kinds` when available)."""
     try:
-        from ashita.text import kinds  # issue 11.3; optional until it lands
+        from ashita.text import kinds  # type: ignore[attr-defined]  # issue 11.3; optional until it lands
     except ImportError:
         kinds = None
     if kinds is not None and hasattr(kinds, "same_kind"):
@@ -381,7 +381,7 @@ def _graph(
             # Every node of an entity carries its calibrated confidence scaled like its grounding's.
             conf = groundings[n.entity].confidence if n.layer != Layer.PRIMITIVES else conf
         nodes.append(replace(n, parent=parent, confidence=float(conf)))
-    nodes.extend(replace(n, confidence=groundings[n.entity].confidence) for n in added)
+    nodes.extend(replace(n, confidence=groundings[str(n.entity)].confidence) for n in added)
     return replace(graph, nodes=tuple(nodes))
 
 

@@ -148,7 +148,7 @@ def fit_logistic(x: np.ndarray, y: np.ndarray, l2: float = 1e-2, iters: int = 10
     penalty = np.full(z.shape[1], l2)
     penalty[-1] = 0.0
     for _ in range(iters):
-        p = _sigmoid(z @ w)
+        p = np.asarray(_sigmoid(z @ w))
         grad = z.T @ (p - y) + penalty * w
         hess = (z * (p * (1 - p))[:, None]).T @ z + np.diag(penalty + 1e-9)
         step = np.linalg.solve(hess, grad)

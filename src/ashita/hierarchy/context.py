@@ -300,10 +300,11 @@ def item_rooms(
     for j in range(len(index.item_ids)):
         sub_id = index.subtask_ids[index.item_subtask[j]]
         task_id = index.task_ids[index.item_task[j]]
-        if step_room.get(sub_id) is not None:
-            out[j] = (step_room[sub_id], step_weight)
-        elif task_room.get(task_id) is not None:
-            out[j] = (task_room[task_id], 1.0)
+        room_of_step, room_of_task = step_room.get(sub_id), task_room.get(task_id)
+        if room_of_step is not None:
+            out[j] = (room_of_step, step_weight)
+        elif room_of_task is not None:
+            out[j] = (room_of_task, 1.0)
     return out
 
 

@@ -334,6 +334,7 @@ def parse_reference(text: str, vocabulary: Vocabulary | None = None) -> Referenc
                 and (tokens[verb_at] not in _TO_VERBS or bool(set(gap) & {"to", "into", "onto"}))
             )
             if is_destination:
+                assert dest_index is not None
                 dest = mentions[dest_index]
                 if dest.name is None or dest.name.split()[-1] not in _STRUCTURE:
                     carried = mentions[first].name or mentions[first].pronoun

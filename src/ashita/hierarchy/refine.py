@@ -121,11 +121,11 @@ def refine_hierarchy(
                     if not step["items"]:
                         continue
                     sub_id = _next_id(task.id, "s", [s.id for s in subtasks])
-                    items = tuple(
+                    new_items = tuple(
                         Item(id=f"{sub_id}.i{k}", name=name) for k, name in enumerate(step["items"])
                     )
                     subtasks.append(
-                        Subtask(id=sub_id, description=step["description"], items=items)
+                        Subtask(id=sub_id, description=step["description"], items=new_items)
                     )
                     added_subtasks.append((task.id, step["description"], tuple(step["items"])))
         tasks.append(replace(task, subtasks=tuple(subtasks)))

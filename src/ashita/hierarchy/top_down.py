@@ -108,7 +108,7 @@ def _overlap_groups(labels: np.ndarray, mins: np.ndarray, maxs: np.ndarray) -> n
     )
     linked = overlap & (labels[:, None] == labels[None, :])
     _, component = connected_components(sparse.csr_matrix(linked), directed=False)
-    first = {}
+    first: dict[int, int] = {}
     for position, comp in enumerate(component.tolist()):
         first.setdefault(comp, position)
     return np.asarray([first[c] for c in component.tolist()], dtype=np.int64)
@@ -253,11 +253,8 @@ def assemble(
             SceneNode(
                 id=f"p{int(prims.ids[row])}",
                 layer=Layer.PRIMITIVES,
-                name=(
-                    prims.labels[row]
-                    if prims.labels and prims.labels[row]
-                    else f"primitive {int(prims.ids[row])}"
-                ),
+                name=(prims.labels[row] if prims.labels else None)
+                or f"primitive {int(prims.ids[row])}",
                 center=tuple(prims.centers[row].tolist()),
                 extent=tuple(prims.extents[row].tolist()),
                 confidence=1.0,

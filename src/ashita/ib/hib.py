@@ -343,7 +343,8 @@ class _State:
         applied once and the composition p(s_i|s_k) is never formed. The paper's offset is
         sum_i p(s_i|s_k) @ sum_t p log p.
         """
-        features = offset = None
+        features: np.ndarray | None = None
+        offset: np.ndarray | None = None
         for i in range(self.n, k - 1, -1):
             q = self.q[i]
             own = q if self.paper else safe_log(q)
@@ -351,9 +352,11 @@ class _State:
             if features is None:
                 features, offset = own, neg_entropy
             else:
+                assert offset is not None
                 lifted = self.maps[i + 1] @ np.concatenate([features, offset[:, None]], axis=1)
                 features = np.concatenate([own, lifted[:, :-1]], axis=1)
                 offset = neg_entropy + lifted[:, -1]
+        assert features is not None and offset is not None
         return features, offset
 
     def update(self, k: int) -> None:
@@ -528,7 +531,7 @@ def _copy_groups(q: np.ndarray, up: np.ndarray | None, tol: float) -> np.ndarray
     copies. Missing a merge only costs speed.
     """
     keys = np.round(q / tol) if tol > 0 else q
-    weights = np.random.default_rng(12345).uniform(0.5, 1.5, size=q.shape[1])
+    weights = np.asarray(np.random.default_rng(12345).uniform(0.5, 1.5, size=q.shape[1]))
     # Row-wise sums in a fixed order, so equal keys give bit-equal hashes.
     hashes = np.sum(keys * weights[None, :], axis=1)
     _, first, inverse = np.unique(hashes, return_index=True, return_inverse=True)

@@ -41,10 +41,10 @@ class ViewNode:
     id: str
     layer: Layer
     name: str
-    position: tuple[float, float, float]
+    position: tuple[float, ...]
     """Where the node is drawn: its true centre for primitives, above the scene for other layers."""
-    center: tuple[float, float, float]
-    extent: tuple[float, float, float]
+    center: tuple[float, ...]
+    extent: tuple[float, ...]
     confidence: float
     entity: str | None
     parent: str | None
@@ -61,8 +61,8 @@ class ViewLayout:
     nodes: tuple[ViewNode, ...]
     layer_heights: dict[str, float]
     """z of the scene floor ("floor"), scene top ("top") and each stacked layer ("items", ...)."""
-    scene_min: tuple[float, float, float]
-    scene_max: tuple[float, float, float]
+    scene_min: tuple[float, ...]
+    scene_max: tuple[float, ...]
     omitted_null: int
     """Scene-graph nodes left out because they belong to the null task (or hang under one)."""
 

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ashita.backends.embedding import DEFAULT_ENCODER, make_encoder
+from ashita.backends.embedding import DEFAULT_ENCODER, TextEncoder, make_encoder
 from ashita.backends.llm.base import Query
 from ashita.backends.llm.knowledge import Knowledge, KnownSubtask, load_knowledge
 from ashita.errors import BackendError
@@ -157,7 +157,7 @@ class OfflineReasoner:
         self.cache_spec = offline_cache_spec(self.knowledge.digest, encoder_spec)
         if config != OfflineConfig():  # other settings, other answers: never share their cache
             self.cache_spec += "+" + hashlib.sha256(repr(config).encode()).hexdigest()[:12]
-        self._encoder = None
+        self._encoder: TextEncoder | None = None  # made by _build
         self._built = False
 
     # ------------------------------------------------------------------ index
@@ -216,6 +216,7 @@ class OfflineReasoner:
         return self.config.derived_weight * (1.0 - self.config.narrow_penalty * (1.0 - share))
 
     def _encode(self, texts: Sequence[str]) -> np.ndarray:
+        assert self._encoder is not None  # set by _build
         return np.asarray(self._encoder.encode(list(texts)), dtype=np.float64)
 
     def _match(self, text: str, emb: np.ndarray, words: Sequence[frozenset[str]]) -> np.ndarray:

@@ -259,6 +259,6 @@ def _retry_after(exc: Exception) -> float | None:
         return None
 
 
-def _short(exc: Exception, limit: int = 200) -> str:
+def _short(exc: BaseException, limit: int = 200) -> str:
     text = " ".join(str(exc).split())
     return text if len(text) <= limit else text[: limit - 3] + "..."
