@@ -69,6 +69,7 @@ class PipelineMethod:
         else:
             scene = None
             if self.config.plan_with_scene:
+                assert wordbank is not None  # built above for plan_with_scene
                 scene = scene_vocabulary(case.primitives, wordbank)
             start = case_initial_hierarchy(case, llm, scene)
         wordbank = wordbank if self.config.refinement else None
