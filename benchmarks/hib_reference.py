@@ -1,4 +1,4 @@
-"""A plain reference H-IB solver for benchmarks: SPEC section 3 written out directly.
+"""A plain reference H-IB solver for benchmarks: docs/hib.md written out directly.
 
 Dense matrices, a loop over levels, the composition p(s_i|s_k) formed explicitly, all clusters
 kept (no merging). Slow (O(N^3) per level and iteration): only for checking `solve_hib`.

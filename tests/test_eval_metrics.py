@@ -1,4 +1,4 @@
-"""Metrics of SPEC section 6 on a hand-made scene whose scores are worked out by hand."""
+"""Metrics (docs/metrics.md) on a hand-made scene whose scores are worked out by hand."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Scene hierarchy update (SPEC section 4) on small scenes built here, in the paper-faithful mode."""
+"""Scene hierarchy update (docs/method.md, section 4) on small scenes built here, in the paper-faithful mode."""
 
 from __future__ import annotations
 

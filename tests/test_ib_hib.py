@@ -207,7 +207,7 @@ def test_textbook_plain_ib_objective_never_increases(seed, beta):
 
 
 def test_paper_direction_objective_can_increase():
-    """Finding: SPEC's "the objective is non-increasing" fails for the paper's KL direction.
+    """Finding: the paper's "the objective is non-increasing" (docs/hib.md) fails for the paper's KL direction.
 
     The paper's update is not a coordinate descent on the objective, so it can rise, even for
     n = 1; this problem (from a random search) rises by ~1.7e-4. The textbook direction on the

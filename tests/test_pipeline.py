@@ -1,4 +1,4 @@
-"""The alternating loop (SPEC sections 1 and 5) on small scenes built here, with the offline LLM."""
+"""The alternating loop (docs/method.md, sections 1 and 5) on small scenes built here, with the offline LLM."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The alternating ASHiTA loop (SPEC section 1): scene hierarchy update <-> task update.
+"""The alternating ASHiTA loop (docs/method.md, section 1): scene hierarchy update <-> task update.
 
     initial hierarchy -> (scene hierarchy update -> spatial update -> refinement) x N
 

@@ -1,4 +1,4 @@
-"""`ashita hib PROBLEM.json [--beta B] [--out OUT.json]`: solve one H-IB problem (SPEC section 7)."""
+"""`ashita hib PROBLEM.json [--beta B] [--out OUT.json]`: solve one H-IB problem (docs/formats.md)."""
 
 from __future__ import annotations
 

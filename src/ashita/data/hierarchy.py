@@ -219,7 +219,7 @@ class TaskHierarchy:
         return any(task.id == NULL_TASK_ID for task in self.tasks)
 
     def with_null_task(self) -> TaskHierarchy:
-        """Add the null task of SPEC section 4: one null subtask whose items are "item" and "thing"."""
+        """Add the null task of docs/method.md, section 4: one null subtask whose items are "item" and "thing"."""
         if self.has_null_task():
             return self
         items = tuple(

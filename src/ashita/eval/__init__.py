@@ -1,4 +1,4 @@
-"""Evaluation: the procedural benchmark world, benchmark cases and files, SPEC section 6 metrics.
+"""Evaluation: the procedural benchmark world, benchmark cases and files, the metrics of docs/metrics.md.
 
 Modules: `world` (houses, tasks, perception settings), `cases` (BenchmarkCase, suites, the
 `ashita.bench_tasks/1` files, grounding-mode inputs), `metrics` (grounding s-acc / t-acc, task

@@ -1,4 +1,4 @@
-"""Baselines of the benchmark (SPEC section 6): an LLM over a labelled scene, and nearest embedding.
+"""Baselines of the benchmark (docs/metrics.md): an LLM over a labelled scene, and nearest embedding.
 
 - "flat scene graph + LLM" (the paper's Hydra + GPT): the LLM gets a flat object map, one labelled
   object with a position per line, and answers subtasks with the ids of the objects they need

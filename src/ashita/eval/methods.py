@@ -132,7 +132,7 @@ def _register_defaults() -> None:
     register_pipeline_variant(
         "ashita",
         PipelineConfig(),
-        "full method with the defaults (context grounding, the extension of issue 7)",
+        "full method with the defaults (context grounding, an extension of the paper)",
         kind="method",
     )
     # The paper's method and its ablations, all with the paper-faithful top-down grounding, so

@@ -1,4 +1,4 @@
-"""Evaluation metrics of SPEC section 6: grounding (s-acc, t-acc) and task analysis (s-rec, s-prec, t-acc).
+"""Evaluation metrics (docs/metrics.md): grounding (s-acc, t-acc) and task analysis (s-rec, s-prec, t-acc).
 
 Both take plain data: a predicted (grounded) `TaskHierarchy`, the reference tasks and the
 ground-truth objects, and return frozen dataclasses of counts; the rates are properties computed from
@@ -353,7 +353,7 @@ def score_task_analysis(
 
     `task_map`: reference task id -> predicted task id (default: same id, else same text).
     `use_target_only`: ground a subtask by its target item alone instead of all its grounded items
-    (an ablation; the default follows SPEC section 6).
+    (an ablation; the default follows docs/metrics.md).
     """
     matched = _match_tasks(predicted, tasks, task_map)
     outcomes: list[TaskOutcome] = []

@@ -1,4 +1,4 @@
-"""RGB-D frontend: frames -> class-agnostic segments -> features -> 3D primitives (SPEC section 2).
+"""RGB-D frontend: frames -> class-agnostic segments -> features -> 3D primitives (docs/method.md, section 2).
 
 Modules: `sequence` (input layout and validation), `segment` (gt / graph / sam), `features`
 (gt-text / clip), `keypoints` (orb / lightglue), `geometry` (back-projection, robust boxes),

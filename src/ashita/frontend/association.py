@@ -1,6 +1,6 @@
 """Association of a frame's segment observations to the growing set of 3D primitives.
 
-Score of new observation i and existing primitive j (SPEC section 2):
+Score of new observation i and existing primitive j (docs/method.md, section 2):
     s(i, j) = w_text * cos(f_i, f_j) + w_visual * sum of keypoint-match scores
 between the keypoints inside i's segment and those stored for j from its last observations.
 An optional penalty `w_distance` per metre between centroids breaks ties between look-alikes
@@ -31,8 +31,8 @@ class AssociationConfig:
     w_visual: float = 0.02
     """Weight of the summed keypoint-match scores (each in (0, 1])."""
     w_distance: float = 0.2
-    """Penalty per metre between centroids: a tie-breaker beyond the SPEC score for look-alike
-    neighbours (two chairs with the same label); 0 gives exactly the SPEC score."""
+    """Penalty per metre between centroids: a tie-breaker beyond the score of docs/method.md, section 2, for look-alike
+    neighbours (two chairs with the same label); 0 gives exactly that score."""
     min_score: float = 0.75
     """Smallest score accepted as a match."""
     candidate_radius: float = 1.0

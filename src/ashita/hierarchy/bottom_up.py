@@ -1,4 +1,4 @@
-"""Bottom-up construction (SPEC section 4): funnel the primitives through the task hierarchy with H-IB.
+"""Bottom-up construction (docs/method.md, section 4): funnel the primitives through the task hierarchy with H-IB.
 
 Stage functions are pure: arrays and hierarchies in, new values out.
 """
@@ -44,8 +44,8 @@ class BottomUpConfig:
     None keeps all."""
     filter_normalisation: FilterNormalisation = FilterNormalisation.PER_ITEM
     """Per item (default) or over the whole scene. With noisy features a scene-wide min-max lets a
-    few exact matches set the scale and drops every other item's true objects (measured on the demo:
-    all stove primitives, best similarity 0.65 against a scene maximum of 1.0)."""
+    few exact matches set the scale and drops every other item's true objects
+    (docs/benchmark-notes.md)."""
     temperature: float = 0.1
     """Softmax temperature turning cosine similarities into p(item | primitive)."""
     solver: Solver = Solver.HIB

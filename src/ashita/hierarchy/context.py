@@ -1,28 +1,9 @@
-"""Spatially coherent grounding: choose each task's object instances jointly (extension, issue 7).
+"""Spatially coherent grounding: choose each task's object instances jointly (an extension).
 
-Why: real homes hold several sinks, towels, lamps and bins, and only a task's context tells them
-apart. In the paper's pipeline (a) H-IB clusters primitives by p(item | primitive) alone, so twins of
-one name fall into one cluster whose instance is then picked by embedding confidence, i.e. by
-feature noise; (b) two items with the same name in different tasks ("wash hands" and "rinse the
-dishes" both need a sink) have identical embeddings, split p(t|x) evenly, and only one of them gets
-a node: the other stays ungrounded; (c) the spatial update pulls each item towards its own previous
-guess, so an early wrong twin is reinforced. Measured on the benchmark's quick suite (ground-truth
-boxes and label features) the paper-faithful mode chose the wrong twin or nothing on most twin steps.
-
-What: after bottom-up H-IB, every item of a task chooses one *instance* (a connected group of
-overlapping primitives from the H-IB clusters labelled with its name) so that the task's choices
-maximise
-
-    sum_items  log softmax_k(sim(item, instance_k) / temperature)  -  rho(|x_k - c|)
-
-over instances k and a task centre c, with rho(d) = min(d^2 / (2 sigma^2), cap): a robust pull of the
-task's items towards each other. Unambiguous items (one instance, or one clearly better) fix the
-centre, so they act as spatial anchors for their ambiguous siblings; the cap keeps one far-away item
-(a trash can in another room) from dragging the rest. The centre is searched exhaustively over the
-positions of all candidate instances of the task, then refined by alternating means.
-Items that share a name share candidates but choose per task, so tasks that both need a sink each
-get the sink of their own room. Labels stay consistent with the hierarchy: an item node always
-hangs under its own subtask's node and that under its task's node.
+Every item of a task chooses one instance (a connected group of overlapping primitives from the H-IB
+clusters labelled with its name) so that the task's choices trade embedding match against a robust
+pull towards a common task centre; rooms named in the texts pull items towards their furniture. Why
+and how: docs/context-grounding.md; the measurements behind the defaults: docs/benchmark-notes.md.
 """
 
 from __future__ import annotations
@@ -47,7 +28,7 @@ class ContextConfig:
     """Settings of the joint per-task choice of instances."""
 
     sigma: float = 1.0
-    """Spatial scale (metres) of a task's spread (1.0 beat 1.5 and 2.5 on the dev houses)."""
+    """Spatial scale (metres) of a task's spread."""
     cap: float = 4.5
     """Largest spatial penalty one item pays (nats), so an item elsewhere does not drag the task."""
     temperature: float = 0.05
@@ -60,8 +41,7 @@ class ContextConfig:
     global_candidates: int = 0
     """Also consider this many of the scene's primitives most similar to the name, whatever their
     H-IB cluster (0, the default: an item grounds only where H-IB gave its name a cluster; more
-    grounds absent items on look-alikes: +1 point s-acc on the dev houses, at the cost of
-    confident nonsense such as a "pot" on a plant)."""
+    grounds absent items on look-alikes, see docs/benchmark-notes.md)."""
     step_room_weight: float = 2.0
     """Weight of a room named in the step itself, against 1 for a room named only by its task: the
     step's own words ("from the kitchen cupboard") outrank the task's room."""

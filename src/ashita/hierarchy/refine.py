@@ -1,4 +1,4 @@
-"""Hierarchy refinement (SPEC section 5): word generator, LLM item scores, new subtasks.
+"""Hierarchy refinement (docs/method.md, section 5): word generator, LLM item scores, new subtasks.
 
 Also the LLM-driven hierarchy construction: the initial hierarchy from task texts, and the items of
 item-less subtasks in grounding mode.
@@ -140,7 +140,7 @@ def refine_hierarchy(
 def initial_hierarchy(
     task_texts: Sequence[str], llm: LLM, scene_objects: Sequence[str] | None = None
 ) -> TaskHierarchy:
-    """The initial hierarchy: the LLM's concise breakdown of each task (SPEC section 5, step 5).
+    """The initial hierarchy: the LLM's concise breakdown of each task (docs/method.md, section 5, step 5).
 
     `scene_objects`: names of what the scene holds (e.g. `scene_vocabulary`), offered to the LLM.
     Items carry the answer's roles (target / support) when the data model has them.

@@ -1,4 +1,4 @@
-"""Scene hierarchy update (SPEC section 4): bottom-up H-IB then top-down pruning, as one stage."""
+"""Scene hierarchy update (docs/method.md, section 4): bottom-up H-IB then top-down pruning, as one stage."""
 
 from __future__ import annotations
 
@@ -41,8 +41,8 @@ class SceneUpdateConfig:
     top_down: bool = True
     """Top-down pruning; False is the paper's "without top-down pruning" ablation."""
     grounding: GroundingStrategy = GroundingStrategy.CONTEXT
-    """The spatially coherent extension (`hierarchy.context`, default: it wins on the benchmark's
-    twin steps), or the paper-faithful top-down choice. `top_down` applies to the paper mode."""
+    """The spatially coherent extension (`hierarchy.context`, the default; docs/context-grounding.md),
+    or the paper-faithful top-down choice. `top_down` applies to the paper mode."""
     context: ContextConfig = field(default_factory=ContextConfig)
     """Settings of the extension (context grounding only)."""
 

@@ -1,4 +1,4 @@
-"""Spatial update (SPEC section 5): groundings onto the hierarchy, and the spatially-informed p(t|s)."""
+"""Spatial update (docs/method.md, section 5): groundings onto the hierarchy, and the spatially-informed p(t|s)."""
 
 from __future__ import annotations
 
@@ -36,7 +36,7 @@ def apply_groundings(hierarchy: TaskHierarchy, groundings: dict[str, Grounding])
 def item_spatial_priors(hierarchy: TaskHierarchy) -> dict[str, tuple[np.ndarray, float]]:
     """Per item id: (centre, radius) of its own grounding, else inherited from its subtask, else task.
 
-    Inheritance is SPEC's "descendants of a grounded entity inherit its spatial attributes when they
+    Inheritance is the method's (docs/method.md, section 5) "descendants of a grounded entity inherit its spatial attributes when they
     have none"; it is kept apart from the groundings so an inherited position is never reported as a
     grounding.
     """
@@ -66,7 +66,7 @@ def spatial_relevance(
     index: EntityIndex,
     priors: dict[str, tuple[np.ndarray, float]],
 ) -> np.ndarray:
-    """p(t|s_i) proportional to p_s(t|s_i) p_e(t|s_i) (SPEC section 5), (N, T_1).
+    """p(t|s_i) proportional to p_s(t|s_i) p_e(t|s_i) (docs/method.md, section 5), (N, T_1).
 
     p_s(t|s_i) = p_s(s_i|t) p(t) / p(s_i) with a uniform p(t); p(s_i) cancels in the normalisation
     over t. An ungrounded item has no spatial information: p_s(s_i|t) = 1/N, so it keeps p_e alone

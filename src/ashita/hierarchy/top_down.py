@@ -1,4 +1,4 @@
-"""Scene-graph nodes from the bottom-up H-IB result, and top-down pruning (SPEC section 4)."""
+"""Scene-graph nodes from the bottom-up H-IB result, and top-down pruning (docs/method.md, section 4)."""
 
 from __future__ import annotations
 
@@ -41,7 +41,7 @@ class SceneHierarchy:
 
 
 def build_nodes(bu: BottomUp) -> list[Node]:
-    """One node per used active cluster of each level; edges by argmax (SPEC section 4, step 4)."""
+    """One node per used active cluster of each level; edges by argmax (docs/method.md, section 4, step 4)."""
     nodes: list[Node] = []
     members: list[int] = list(
         range(bu.kept_rows.shape[0])
@@ -167,7 +167,7 @@ def prune(nodes: list[Node], key: int) -> None:
 def top_down_prune(
     nodes: list[Node], index: EntityIndex, bu: BottomUp, prims: PrimitiveSet, relevance: np.ndarray
 ) -> None:
-    """SPEC section 4, top-down: merge, null pruning, most-confident per entity, primitive pruning.
+    """docs/method.md, section 4, top-down: merge, null pruning, most-confident per entity, primitive pruning.
 
     relevance: p(item | primitive) for all N scene primitives (primitive confidences).
     """

@@ -1,6 +1,6 @@
 """The word bank: household item names, their embeddings and nearest-name lookup.
 
-The word generator of the task update (SPEC section 5, step 2) proposes, for a primitive that no
+The word generator of the task update (docs/method.md, section 5, step 2) proposes, for a primitive that no
 current item explains, the bank names closest to its feature. The bank ships as `wordbank.txt`
 beside this module; how much of a real vocabulary it names is measured in `ashita.eval.hm3d_vocab`.
 """

@@ -1,4 +1,4 @@
-"""The Hierarchical Information Bottleneck (H-IB) of ASHiTA (SPEC section 3).
+"""The Hierarchical Information Bottleneck (H-IB) of ASHiTA (docs/hib.md).
 
 Levels: S_0 = X (the N primitives, prior p(x)); cluster levels S_1..S_n; relevance variables
 T_1..T_n with p(t_1|x) given and p(t_k|x) = sum_{t_{k-1}} p(t_k|t_{k-1}) p(t_{k-1}|x).
@@ -180,9 +180,9 @@ class HIBResult:
     config: HIBConfig = field(default_factory=HIBConfig)
 
     def to_json(self) -> dict:
-        """The `ashita hib` output contract (SPEC section 7): dense, all clusters as columns.
+        """The `ashita hib` output contract (docs/formats.md): dense, all clusters as columns.
 
-        Extra keys beyond SPEC: "monotone" and the resolved "config".
+        Extra keys beyond the contract: "monotone" and the resolved "config".
         """
         return {
             "converged": bool(self.converged),

@@ -15,7 +15,7 @@ Per question:
 - score_items: an item required by the best-matching known subtask (or activity, for a task text)
   scores about 0.9, one related through the activity scores between 0.3 and 0.85 depending on how,
   an unrelated one about 0.1; shrunk towards a plain embedding similarity when the action text matches
-  nothing known well, so that the 0.8 thresholds of SPEC 5 keep their meaning.
+  nothing known well, so that the 0.8 thresholds of docs/method.md, section 5, keep their meaning.
 - new_subtasks: the given items grouped by known subtasks that contain them (activities matching the
   task preferred), leftovers as "put X on Y" (Y a place) or "use the X to <task>"; each item once.
 - items_for_subtask: the known items named in the step, in order; else the main item of the nearest

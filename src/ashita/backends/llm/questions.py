@@ -1,4 +1,4 @@
-"""The questions the method asks an LLM (SPEC section 5), each a prompt file, a schema and `ask`.
+"""The questions the method asks an LLM (docs/method.md, section 5), each a prompt file, a schema and `ask`.
 
 Every function renders `prompts/<name>.txt` from its arguments, keeps those arguments as the query's
 structured fields (what the offline reasoner reads) and returns the validated answer in plain Python.
@@ -30,7 +30,7 @@ DEFAULT_EXAMPLE: dict = {
         {"description": "scoop the litter box", "items": ["litter box", "scoop"]},
     ],
 }
-"""The example hierarchy shown in the initial-hierarchy prompt (SPEC 5.5)."""
+"""The example hierarchy shown in the initial-hierarchy prompt (docs/method.md, section 5, step 5)."""
 
 _TEXT = {"type": "string", "minLength": 1, "pattern": "\\S"}  # not blank
 
@@ -169,7 +169,7 @@ def initial_hierarchy(
     retries: int = 2,
     scene_objects: Sequence[str] | None = None,
 ) -> list[dict]:
-    """Subtasks [{"description", "items", "roles"}] of a concise hierarchy for `task` (SPEC 5.5).
+    """Subtasks [{"description", "items", "roles"}] of a concise hierarchy for `task` (docs/method.md, section 5, step 5).
 
     `roles` is parallel to `items`: "target" for the object the step acts on (the answer's optional
     "target" when it names one of the items, else the first item), "support" for the others.
