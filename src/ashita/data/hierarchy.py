@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import re
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -210,10 +211,70 @@ class TaskHierarchy:
         return [(t, s) for t in self.tasks for s in t.subtasks]
 
     def task(self, task_id: str) -> Task:
+        entity = self._by_id.get(task_id)
+        if not isinstance(entity, Task):
+            raise KeyError(task_id)
+        return entity
+
+    @functools.cached_property
+    def _by_id(self) -> dict[str, Task | Subtask | Item]:
+        by_id: dict[str, Task | Subtask | Item] = {}
         for task in self.tasks:
-            if task.id == task_id:
-                return task
-        raise KeyError(task_id)
+            by_id[task.id] = task
+            for sub in task.subtasks:
+                by_id[sub.id] = sub
+                for item in sub.items:
+                    by_id[item.id] = item
+        return by_id
+
+    def entity(self, entity_id: str) -> Task | Subtask | Item:
+        """The task, subtask or item with this id (KeyError if none), in O(1)."""
+        return self._by_id[entity_id]
+
+    def entity_names(self) -> dict[str, str]:
+        """Entity id -> its text: a task's or subtask's description, an item's name."""
+        return {
+            eid: e.name if isinstance(e, Item) else e.description for eid, e in self._by_id.items()
+        }
+
+    def null_entity_ids(self) -> frozenset[str]:
+        """Ids of the null task and of everything under it (empty without a null task)."""
+        found: set[str] = set()
+        for task in self.tasks:
+            if task.id == NULL_TASK_ID:
+                found.add(task.id)
+                for sub in task.subtasks:
+                    found.add(sub.id)
+                    found.update(item.id for item in sub.items)
+        return frozenset(found)
+
+    def map_entities(
+        self,
+        task: Callable[[Task], Task] | None = None,
+        subtask: Callable[[Subtask], Subtask] | None = None,
+        item: Callable[[Item], Item] | None = None,
+    ) -> TaskHierarchy:
+        """A new hierarchy with each entity replaced by `task`/`subtask`/`item` of it (identity where
+        None), bottom up: a subtask's function sees its mapped items, a task's its mapped subtasks."""
+
+        def map_subtask(sub: Subtask) -> Subtask:
+            if item is not None:
+                sub = replace(sub, items=tuple(item(i) for i in sub.items))
+            return subtask(sub) if subtask is not None else sub
+
+        def map_task(t: Task) -> Task:
+            t = replace(t, subtasks=tuple(map_subtask(s) for s in t.subtasks))
+            return task(t) if task is not None else t
+
+        return TaskHierarchy(tasks=tuple(map_task(t) for t in self.tasks))
+
+    def with_groundings(self, groundings: Mapping[str, Grounding | None]) -> TaskHierarchy:
+        """Every entity's grounding set from `groundings` (None where it has none)."""
+        return self.map_entities(
+            task=lambda t: replace(t, grounding=groundings.get(t.id)),
+            subtask=lambda s: replace(s, grounding=groundings.get(s.id)),
+            item=lambda i: replace(i, grounding=groundings.get(i.id)),
+        )
 
     def has_null_task(self) -> bool:
         return any(task.id == NULL_TASK_ID for task in self.tasks)
@@ -236,23 +297,11 @@ class TaskHierarchy:
         return TaskHierarchy(tasks=tuple(t for t in self.tasks if t.id != NULL_TASK_ID))
 
     def ungrounded(self) -> TaskHierarchy:
-        """The same hierarchy with every grounding removed."""
-        return TaskHierarchy(
-            tasks=tuple(
-                replace(
-                    t,
-                    grounding=None,
-                    subtasks=tuple(
-                        replace(
-                            s,
-                            grounding=None,
-                            items=tuple(replace(i, grounding=None, absent=None) for i in s.items),
-                        )
-                        for s in t.subtasks
-                    ),
-                )
-                for t in self.tasks
-            )
+        """The same hierarchy with every grounding (and absence record) removed."""
+        return self.map_entities(
+            task=lambda t: replace(t, grounding=None),
+            subtask=lambda s: replace(s, grounding=None),
+            item=lambda i: replace(i, grounding=None, absent=None),
         )
 
     def structure(self) -> tuple:

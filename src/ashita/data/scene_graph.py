@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 from dataclasses import dataclass
 from enum import IntEnum
@@ -65,17 +66,40 @@ class SceneGraph:
             if node.parent is not None and node.parent not in known:
                 raise FormatError(f"node {node.id} has unknown parent {node.parent}")
 
+    @functools.cached_property
+    def _by_id(self) -> dict[str, SceneNode]:
+        return {n.id: n for n in self.nodes}
+
+    @functools.cached_property
+    def _children(self) -> dict[str, list[SceneNode]]:
+        children: dict[str, list[SceneNode]] = {}
+        for n in self.nodes:
+            if n.parent is not None:
+                children.setdefault(n.parent, []).append(n)
+        return children
+
+    @functools.cached_property
+    def _layers(self) -> dict[Layer, list[SceneNode]]:
+        layers: dict[Layer, list[SceneNode]] = {layer: [] for layer in Layer}
+        for n in self.nodes:
+            layers[n.layer].append(n)
+        return layers
+
     def layer(self, layer: Layer) -> list[SceneNode]:
-        return [n for n in self.nodes if n.layer == layer]
+        """The nodes of one layer, in node order."""
+        return list(self._layers[layer])
 
     def node(self, node_id: str) -> SceneNode:
-        for n in self.nodes:
-            if n.id == node_id:
-                return n
-        raise KeyError(node_id)
+        """The node with this id (KeyError if none), in O(1)."""
+        return self._by_id[node_id]
 
     def children(self, node_id: str) -> list[SceneNode]:
-        return [n for n in self.nodes if n.parent == node_id]
+        """The nodes whose parent is `node_id`, in node order, in O(1)."""
+        return list(self._children.get(node_id, ()))
+
+    def nodes_of(self, entity_id: str) -> list[SceneNode]:
+        """The nodes standing for one hierarchy entity."""
+        return [n for n in self.nodes if n.entity == entity_id]
 
     def edges(self) -> list[tuple[str, str]]:
         return [(n.id, n.parent) for n in self.nodes if n.parent is not None]

@@ -67,6 +67,14 @@ class EntityIndex:
     def is_null_item(self) -> np.ndarray:
         return self.item_task == self.null_task
 
+    def null_rows(self) -> dict[int, set[int]]:
+        """Level (1 items, 2 subtasks, 3 tasks) -> the rows of that level under the null task."""
+        return {
+            3: {self.null_task},
+            2: set(np.flatnonzero(self.subtask_task == self.null_task).tolist()),
+            1: set(np.flatnonzero(self.is_null_item()).tolist()),
+        }
+
     def chain(self) -> list[np.ndarray]:
         """p(subtask | item) and p(task | subtask): 0/1 matrices since the hierarchy is a tree."""
         item_to_subtask = np.zeros((len(self.item_ids), len(self.subtask_ids)))

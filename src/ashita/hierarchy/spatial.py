@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 
 from ashita.data import Grounding, TaskHierarchy
@@ -12,25 +10,7 @@ from ashita.hierarchy.entities import EntityIndex
 
 def apply_groundings(hierarchy: TaskHierarchy, groundings: dict[str, Grounding]) -> TaskHierarchy:
     """The hierarchy with every entity's grounding set from `groundings` (None where absent)."""
-    return TaskHierarchy(
-        tasks=tuple(
-            replace(
-                task,
-                grounding=groundings.get(task.id),
-                subtasks=tuple(
-                    replace(
-                        sub,
-                        grounding=groundings.get(sub.id),
-                        items=tuple(
-                            replace(item, grounding=groundings.get(item.id)) for item in sub.items
-                        ),
-                    )
-                    for sub in task.subtasks
-                ),
-            )
-            for task in hierarchy.tasks
-        )
-    )
+    return hierarchy.with_groundings(groundings)
 
 
 def item_spatial_priors(hierarchy: TaskHierarchy) -> dict[str, tuple[np.ndarray, float]]:

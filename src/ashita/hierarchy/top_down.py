@@ -172,11 +172,7 @@ def top_down_prune(
     relevance: p(item | primitive) for all N scene primitives (primitive confidences).
     """
     merge_overlapping(nodes, prims, bu.kept_rows)
-    null_labels = {
-        3: {index.null_task},
-        2: {s for s, t in enumerate(index.subtask_task) if t == index.null_task},
-        1: set(np.flatnonzero(index.is_null_item()).tolist()),
-    }
+    null_labels = index.null_rows()
     for k, node in enumerate(nodes):
         if node.alive and node.label in null_labels[node.level]:
             prune(nodes, k)
@@ -332,25 +328,9 @@ def assemble(
     )
 
 
-def _null_entities(index: EntityIndex) -> set[str]:
-    null = index.null_task
-    return (
-        {index.task_ids[null]}
-        | {sid for sid, t in zip(index.subtask_ids, index.subtask_task, strict=True) if t == null}
-        | {
-            iid
-            for iid, is_null in zip(index.item_ids, index.is_null_item(), strict=True)
-            if is_null
-        }
-    )
+def _null_entities(index: EntityIndex) -> frozenset[str]:
+    return index.hierarchy.null_entity_ids()
 
 
 def _entity_names(index: EntityIndex) -> dict[str, str]:
-    names: dict[str, str] = {}
-    for task in index.hierarchy.tasks:
-        names[task.id] = task.description
-        for sub in task.subtasks:
-            names[sub.id] = sub.description
-            for item in sub.items:
-                names[item.id] = item.name
-    return names
+    return index.hierarchy.entity_names()
