@@ -30,10 +30,7 @@ if TYPE_CHECKING:
 # ashita layer -> (spark_dsg layer id, node-symbol category); ids start at 1 because a DSG's
 # layer 0 is conventionally the mesh.
 DSG_LAYERS: dict[Layer, tuple[int, str]] = {
-    Layer.PRIMITIVES: (1, "p"),
-    Layer.ITEMS: (2, "i"),
-    Layer.SUBTASKS: (3, "s"),
-    Layer.TASKS: (4, "t"),
+    layer: (int(layer) + 1, layer.prefix) for layer in Layer
 }
 DSG_EXTENSIONS = (".sparkdsg", ".json", ".bson")
 METADATA_KEY = "ashita"

@@ -29,6 +29,11 @@ class Layer(IntEnum):
     def label(self) -> str:
         return self.name.lower()
 
+    @property
+    def prefix(self) -> str:
+        """The letter that starts the ids of this layer's nodes ("p12", "i3", "s7", "t9")."""
+        return self.name[0].lower()
+
 
 @dataclass(frozen=True)
 class SceneNode:

@@ -15,7 +15,11 @@ from ashita.hierarchy.entities import EntityIndex
 
 @dataclass
 class Node:
-    """A scene-graph node during construction; `children` are primitive rows (level 1) or node keys."""
+    """A scene-graph node during construction; `children` are primitive rows (level 1) or node keys.
+
+    `level` k is H-IB level k and scene-graph layer `Layer(k)` (1 items, 2 subtasks, 3 tasks); the
+    functions below work for any number of levels (`top_level`).
+    """
 
     level: int
     label: int
@@ -75,11 +79,16 @@ def build_nodes(bu: BottomUp) -> list[Node]:
     return nodes
 
 
+def top_level(nodes: list[Node]) -> int:
+    """The highest level among the nodes (3 for items, subtasks, tasks; 0 without nodes)."""
+    return max((n.level for n in nodes), default=0)
+
+
 def _refresh_primitives(nodes: list[Node], kept_rows: np.ndarray) -> None:
     for node in nodes:
         if node.level == 1:
             node.primitives = sorted(int(kept_rows[c]) for c in node.children)
-    for level in (2, 3):
+    for level in range(2, top_level(nodes) + 1):
         for node in nodes:
             if node.level == level:
                 node.primitives = sorted(p for c in node.children for p in nodes[c].primitives)
@@ -116,7 +125,8 @@ def _overlap_groups(labels: np.ndarray, mins: np.ndarray, maxs: np.ndarray) -> n
 
 def merge_overlapping(nodes: list[Node], prims: PrimitiveSet, kept_rows: np.ndarray) -> None:
     """Merge alive nodes of one level with the same label whose boxes overlap (transitively)."""
-    for level in (1, 2, 3):
+    top = top_level(nodes)
+    for level in range(1, top + 1):
         keys = [k for k, n in enumerate(nodes) if n.alive and n.level == level and n.primitives]
         if len(keys) < 2:
             continue
@@ -142,7 +152,7 @@ def merge_overlapping(nodes: list[Node], prims: PrimitiveSet, kept_rows: np.ndar
             if level > 1:
                 for child in keep.children:
                     nodes[child].parent = root
-        if level < 3:
+        if level < top:
             # Parents' child lists follow the (possibly moved) parent pointers, in node order.
             children: dict[int, list[int]] = {}
             for k, n in enumerate(nodes):
@@ -172,12 +182,24 @@ def top_down_prune(
     relevance: p(item | primitive) for all N scene primitives (primitive confidences).
     """
     merge_overlapping(nodes, prims, bu.kept_rows)
-    null_labels = index.null_rows()
+    prune_null(nodes, index.null_rows())
+    keep_most_confident(nodes, [bu.p_x @ t for t in bu.p_t_given_x])
+    prune_primitives(nodes, bu.kept_rows, prims, relevance)
+
+
+def prune_null(nodes: list[Node], null_rows: dict[int, set[int]]) -> None:
+    """Prune every node (with its descendants) labelled with an entity of the null task."""
     for k, node in enumerate(nodes):
-        if node.alive and node.label in null_labels[node.level]:
+        if node.alive and node.label in null_rows.get(node.level, set()):
             prune(nodes, k)
-    marginals = [bu.p_x @ t for t in bu.p_t_given_x]
-    for level in (3, 2, 1):
+
+
+def keep_most_confident(nodes: list[Node], marginals: list[np.ndarray]) -> None:
+    """Per entity keep only its most confident node, top level first; prune the others.
+
+    marginals[k - 1]: p(t_k) of level k (the confidence denominator).
+    """
+    for level in range(top_level(nodes), 0, -1):
         best: dict[int, tuple[float, int]] = {}
         for k, node in enumerate(nodes):
             if node.alive and node.level == level:
@@ -188,11 +210,17 @@ def top_down_prune(
         for k, node in enumerate(nodes):
             if node.alive and node.level == level and k not in keep:
                 prune(nodes, k)
-    # Primitive pruning: the most confident primitive p(x | t) ~ p(t | x) plus those intersecting it.
+
+
+def prune_primitives(
+    nodes: list[Node], kept_rows: np.ndarray, prims: PrimitiveSet, relevance: np.ndarray
+) -> None:
+    """Each item node keeps its most confident primitive (p(x | t) ~ p(t | x)) and those whose boxes
+    intersect it; nodes left without primitives are pruned."""
     for node in nodes:
         if not (node.alive and node.level == 1):
             continue
-        rows = np.asarray([int(bu.kept_rows[c]) for c in node.children], dtype=np.int64)
+        rows = np.asarray([int(kept_rows[c]) for c in node.children], dtype=np.int64)
         best_row = rows[np.argmax(relevance[rows, node.label])]
         anchor = (prims.mins[best_row], prims.maxs[best_row])
         node.children = [
@@ -201,9 +229,9 @@ def top_down_prune(
             if boxes_overlap(anchor, (prims.mins[r], prims.maxs[r]))
         ]
     _drop_dead_children(nodes)
-    _refresh_primitives(nodes, bu.kept_rows)
+    _refresh_primitives(nodes, kept_rows)
     # Nodes left without primitives carry no position: prune them.
-    for level in (2, 3):
+    for level in range(2, top_level(nodes) + 1):
         for node in nodes:
             if node.alive and node.level == level and not node.primitives:
                 node.alive = False
@@ -213,7 +241,7 @@ def _drop_dead_children(nodes: list[Node]) -> None:
     for node in nodes:
         if node.level > 1:
             node.children = [c for c in node.children if nodes[c].alive]
-    for level in (2, 3):
+    for level in range(2, top_level(nodes) + 1):
         for node in nodes:
             if node.level == level and node.alive and not node.children:
                 node.alive = False
@@ -228,16 +256,35 @@ def assemble(
     """The scene graph, one grounding per entity (its most confident node) and the pruned primitives."""
     marginals = [bu.p_x @ t for t in bu.p_t_given_x]
     alive = [k for k, n in enumerate(nodes) if n.alive and n.primitives]
+    geometry = {k: _node_geometry(nodes[k], prims) for k in alive}
+    null_entities = _null_entities(index)
+    return SceneHierarchy(
+        graph=scene_graph_of(nodes, alive, geometry, index, marginals, prims),
+        groundings=groundings_of(nodes, alive, geometry, index, marginals, prims, null_entities),
+        pruned_by_subtask=pruned_by_subtask(nodes, alive, index, bu, prims, null_entities),
+        bottom_up=bu,
+        nodes=tuple(nodes),
+    )
+
+
+def _node_geometry(node: Node, prims: PrimitiveSet) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(centroid of the node's primitives, box min, box max)."""
+    rows = np.asarray(node.primitives, dtype=np.int64)
+    lo, hi = node_box(node, prims)
+    return prims.centers[rows].mean(axis=0), lo, hi
+
+
+def scene_graph_of(
+    nodes: list[Node],
+    alive: list[int],
+    geometry: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]],
+    index: EntityIndex,
+    marginals: list[np.ndarray],
+    prims: PrimitiveSet,
+) -> SceneGraph:
+    """Every primitive plus the alive nodes, each hanging under its alive parent."""
     names = _entity_names(index)
-    layer_of = {1: Layer.ITEMS, 2: Layer.SUBTASKS, 3: Layer.TASKS}
-    prefix = {1: "i", 2: "s", 3: "t"}
-    node_id = {k: f"{prefix[nodes[k].level]}{k}" for k in alive}
-    centers: dict[int, np.ndarray] = {}
-    boxes: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    for k in alive:
-        rows = np.asarray(nodes[k].primitives, dtype=np.int64)
-        centers[k] = prims.centers[rows].mean(axis=0)
-        boxes[k] = node_box(nodes[k], prims)
+    node_id = {k: f"{Layer(nodes[k].level).prefix}{k}" for k in alive}
     primitive_parent: dict[int, str] = {}
     for k in alive:
         if nodes[k].level == 1:
@@ -247,7 +294,7 @@ def assemble(
     for row in range(len(prims)):
         graph_nodes.append(
             SceneNode(
-                id=f"p{int(prims.ids[row])}",
+                id=f"{Layer.PRIMITIVES.prefix}{int(prims.ids[row])}",
                 layer=Layer.PRIMITIVES,
                 name=(prims.labels[row] if prims.labels else None)
                 or f"primitive {int(prims.ids[row])}",
@@ -261,13 +308,13 @@ def assemble(
     for k in alive:
         node = nodes[k]
         entity = index.level_ids(node.level)[node.label]
-        lo, hi = boxes[k]
+        center, lo, hi = geometry[k]
         graph_nodes.append(
             SceneNode(
                 id=node_id[k],
-                layer=layer_of[node.level],
+                layer=Layer(node.level),
                 name=names[entity],
-                center=tuple(centers[k].tolist()),
+                center=tuple(center.tolist()),
                 extent=tuple((hi - lo).tolist()),
                 confidence=confidence(node, marginals[node.level - 1]),
                 entity=entity,
@@ -276,10 +323,23 @@ def assemble(
                 else None,
             )
         )
-    graph = SceneGraph(nodes=tuple(graph_nodes), scene=prims.name, encoder=prims.encoder)
-    # Groundings: per entity its most confident alive node (unique after pruning).
-    null_entities = _null_entities(index)
-    groundings: dict[str, Grounding] = {}
+    return SceneGraph(nodes=tuple(graph_nodes), scene=prims.name, encoder=prims.encoder)
+
+
+def groundings_of(
+    nodes: list[Node],
+    alive: list[int],
+    geometry: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]],
+    index: EntityIndex,
+    marginals: list[np.ndarray],
+    prims: PrimitiveSet,
+    null_entities: frozenset[str],
+) -> dict[str, Grounding]:
+    """Per entity (null task excluded) the grounding of its most confident alive node.
+
+    Radius (docs/method.md, section 5): an item's is the norm of its box; a subtask's or task's the
+    distance to the nearest other node of its level (the box norm when it has none).
+    """
     best: dict[str, tuple[float, int]] = {}
     for k in alive:
         node = nodes[k]
@@ -289,27 +349,40 @@ def assemble(
         conf = confidence(node, marginals[node.level - 1])
         if entity not in best or conf > best[entity][0]:
             best[entity] = (conf, k)
+    groundings: dict[str, Grounding] = {}
     for entity, (conf, k) in best.items():
         node = nodes[k]
-        lo, hi = boxes[k]
+        center, lo, hi = geometry[k]
         extent = hi - lo
         if node.level == 1:
             radius = float(np.linalg.norm(extent))
         else:
-            others = [centers[j] for j in alive if j != k and nodes[j].level == node.level]
+            others = [geometry[j][0] for j in alive if j != k and nodes[j].level == node.level]
             radius = (
-                float(min(np.linalg.norm(centers[k] - o) for o in others))
+                float(min(np.linalg.norm(center - o) for o in others))
                 if others
                 else float(np.linalg.norm(extent))
             )
         groundings[entity] = Grounding(
-            center=tuple(float(v) for v in centers[k]),
+            center=tuple(float(v) for v in center),
             extent=tuple(float(v) for v in extent),
             radius=max(radius, 1e-3),
             confidence=conf,
             primitives=tuple(int(prims.ids[r]) for r in node.primitives),
         )
-    # Pruned primitives per subtask: bottom-up chain primitive -> item -> subtask, not kept at the end.
+    return groundings
+
+
+def pruned_by_subtask(
+    nodes: list[Node],
+    alive: list[int],
+    index: EntityIndex,
+    bu: BottomUp,
+    prims: PrimitiveSet,
+    null_entities: frozenset[str],
+) -> dict[str, tuple[int, ...]]:
+    """Per subtask: primitive ids that the bottom-up chain primitive -> item -> subtask gave it and
+    that are not kept at the end (the word generator's input, docs/method.md, section 5)."""
     kept_final = {r for k in alive if nodes[k].level == 1 for r in nodes[k].primitives}
     item_cluster = bu.levels[0].assignment
     subtask_cluster = bu.levels[1].assignment[item_cluster]
@@ -319,13 +392,7 @@ def assemble(
         subtask_entity = index.subtask_ids[int(subtask_label[position])]
         if row not in kept_final and subtask_entity not in null_entities:
             pruned_by.setdefault(subtask_entity, []).append(int(prims.ids[row]))
-    return SceneHierarchy(
-        graph=graph,
-        groundings=groundings,
-        pruned_by_subtask={s: tuple(v) for s, v in sorted(pruned_by.items())},
-        bottom_up=bu,
-        nodes=tuple(nodes),
-    )
+    return {s: tuple(v) for s, v in sorted(pruned_by.items())}
 
 
 def _null_entities(index: EntityIndex) -> frozenset[str]:
