@@ -793,6 +793,8 @@ def check_conceptgraphs(
 
 # ----------------------------------------------------------------------------- command line
 
+# under a regular file: it cannot be created, not even by root
+MISSING = "/dev/null/ashita-fuzz"
 BAD_FLOATS = ["nan", "inf", "-inf", "1e400", "x", ""]
 # command -> option -> (valid values, invalid values); values are argv strings
 METHOD_OPTIONS: dict[str, tuple[list[str], list[str]]] = {
@@ -808,6 +810,16 @@ METHOD_OPTIONS: dict[str, tuple[list[str], list[str]]] = {
         ["nope:x", "", "x", "wordllama:bad", ":", "a b:c", "wordllama:x_\x1b"],
     ),
     "--grounding": (["context", "paper"], ["both", ""]),
+    "--scene.context.sigma": (["1", "0.5"], [*BAD_FLOATS, "0", "-1"]),
+    "--scene.context.global-candidates": (["0", "3"], ["-1", "x", "2.5"]),
+    "--scene.bottom-up.hib.min-iters": (["10"], ["0", "-1", "x", str(2**70)]),
+    "--scene.bottom-up.hib.tol": (["1e-8"], [*BAD_FLOATS, "-1"]),
+    "--refine.max-suggestions": (["8"], ["-1", "x"]),
+    "--absence.margin": (["0.05"], BAD_FLOATS),
+    "--offline.merge-ratio": (["0.9"], BAD_FLOATS),
+    "--models.llm-timeout": (["30"], [*BAD_FLOATS, "0", "-5"]),
+    "--preset": (["ashita"], ["nope", ""]),
+    "--config": ([], ["/nonexistent/config.json", "/dev/null", "/etc"]),
     "--solver": (["hib", "recursive-ib"], ["ib", ""]),
 }
 COMMAND_OPTIONS: dict[str, dict[str, tuple[list[str], list[str]]]] = {
@@ -852,7 +864,7 @@ def command_line(draw) -> tuple[list[str], bool]:
     command line still ends with a one-line error (no command does real work)."""
     command = draw(st.sampled_from(sorted(COMMAND_OPTIONS)))
     options = COMMAND_OPTIONS[command]
-    missing = "/nonexistent/ashita-fuzz"
+    missing = MISSING
     positional = {
         "run": [missing, "--out", f"{missing}/o"],
         "ground": [missing, f"{missing}/h.json", "--out", f"{missing}/o"],
@@ -916,6 +928,13 @@ def check_command(argv: list[str], invalid: bool, stats: Stats = STATS, target: 
         stats.fail(target, f"raw escape character printed for {argv!r}")
     if invalid and code == 0:
         stats.fail(target, f"exit 0 on invalid input {argv!r}")
+        return
+    if invalid and MISSING in err and not target.endswith("file"):
+        # the inputs named do not exist: an invalid option must be reported before they are read
+        stats.fail(
+            target,
+            f"an invalid option was not checked before reading inputs: {argv!r}: {err.strip()[:200]}",
+        )
         return
     if code == 2 and not err.startswith("usage:"):
         lines = [line for line in err.splitlines() if line.strip()]

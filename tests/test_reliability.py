@@ -432,3 +432,22 @@ def test_view_serve_fails_fast_on_a_bad_host_or_port(tmp_path, capsys):
         err = error_of(["view", tmp_path, "--serve", "--host", "127.0.0.1", "--port", port], capsys)
     assert "cannot listen there" in err
     assert time.perf_counter() - start < 10
+
+
+def test_out_that_cannot_be_created_fails_before_the_run(tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    err = error_of(["demo", "--out", tmp_path / "file" / "sub" / "o", "--quiet"], capsys)
+    assert "cannot be created" in err and "is not a folder" in err
+
+
+def test_newer_config_dataclasses_check_their_values(tmp_path, capsys):
+    from ashita.backends.llm.offline import OfflineConfig
+    from ashita.hierarchy.absence import AbsenceConfig
+
+    with pytest.raises(ConfigError, match="margin"):
+        AbsenceConfig(margin=float("nan"))
+    with pytest.raises(ConfigError, match="confident_match"):
+        OfflineConfig(confident_match=(0.7, 0.3, 0.1))
+    assert "--preset must not be empty" in error_of(
+        ["demo", "--out", tmp_path / "o", "--preset", " "], capsys
+    )

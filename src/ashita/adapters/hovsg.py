@@ -12,7 +12,6 @@ is not saved with the graph; pass it with --source-config or give --encoder.
 
 from __future__ import annotations
 
-import json
 import os
 import re
 from pathlib import Path
@@ -21,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from ashita.adapters import ImportedMap, aabb_of_points, default_scene_name
+from ashita.data.io import MAX_JSON_BYTES, read_bytes_capped, read_json
 from ashita.errors import BackendError, FormatError
 
 _PLY_TYPES = {
@@ -169,15 +169,10 @@ def hovsg_encoder_from_config(config: dict[str, Any]) -> str | None:
 
 
 def _read_config(path: Path) -> dict[str, Any]:
-    if not path.is_file():
-        raise FormatError(f"{path}: file not found")
-    text = path.read_text(encoding="utf-8")
     if path.suffix == ".json":
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise FormatError(f"{path}: not valid JSON ({exc})") from None
+        data = read_json(path)
     else:
+        text = read_bytes_capped(path, MAX_JSON_BYTES, "config file").decode("utf-8", "replace")
         try:
             import yaml
         except ImportError as exc:
@@ -199,10 +194,7 @@ def read_hovsg_map(source: str | os.PathLike, source_config: str | None = None) 
     centers, extents, labels, names = [], [], [], []
     features: list[np.ndarray | None] = []
     for file in files:
-        try:
-            meta = json.loads(file.read_text(encoding="utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise FormatError(f"{file}: not valid JSON ({exc})") from None
+        meta = read_json(file, allow_nan=True)  # HOV-SG's json.dump writes NaN as is
         if not isinstance(meta, dict) or "embedding" not in meta:
             raise FormatError(f"{file}: not a HOV-SG object (no 'embedding' field)")
         object_id = str(meta.get("object_id", file.stem))

@@ -53,6 +53,7 @@ OPTION_CHECKS: dict[str, Callable[[str, Any], None]] = {
     "optimise_every": lambda n, v: checks.integer(n, v, 0, 1_000_000),
     "stride": lambda n, v: checks.integer(n, v, 1, 1_000_000),
     "min_observations": lambda n, v: checks.integer(n, v, 1, 1_000_000),
+    "preset": _text,
     "task": _text,
     "name": _text,
     "encoder": _spec,

@@ -112,10 +112,11 @@ def _refuse_constant(name: str) -> float:
     raise ValueError(f"{name} is not a JSON number")
 
 
-def parse_json(text: str | bytes, path: str | os.PathLike) -> Any:
-    """Parse strict JSON (no NaN/Infinity) of bounded depth; errors are FormatErrors naming `path`."""
+def parse_json(text: str | bytes, path: str | os.PathLike, allow_nan: bool = False) -> Any:
+    """Parse strict JSON (no NaN/Infinity unless `allow_nan`, for other programs' files that
+    Python's json wrote) of bounded depth; errors are FormatErrors naming `path`."""
     try:
-        obj = json.loads(text, parse_constant=_refuse_constant)
+        obj = json.loads(text, parse_constant=None if allow_nan else _refuse_constant)
     except RecursionError:
         raise FormatError(f"{path}: JSON nested too deeply") from None
     except (ValueError, UnicodeDecodeError) as exc:  # JSONDecodeError, huge ints, NaN
@@ -146,14 +147,14 @@ def json_depth(obj: Any) -> int:
     return deepest
 
 
-def read_json(path: str | os.PathLike, limit: int = MAX_JSON_BYTES) -> Any:
+def read_json(path: str | os.PathLike, limit: int = MAX_JSON_BYTES, allow_nan: bool = False) -> Any:
     """Read a JSON file; a missing, oversized, malformed or too deep file is a FormatError naming it."""
     data = read_bytes_capped(path, limit, "file")
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise FormatError(f"{path}: not valid JSON (not UTF-8: {exc.reason})") from None
-    return parse_json(text, path)
+    return parse_json(text, path, allow_nan)
 
 
 def require(condition: object, path: str | os.PathLike, message: str) -> None:

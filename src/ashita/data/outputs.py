@@ -102,6 +102,14 @@ def check_out_dir(out_dir: Path, known: Iterable[str] | None = None) -> None:
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise AshitaError(f"{out_dir}: --out exists and is not a folder")
+    # the nearest existing folder above must be one we can write into: fail now, not after the run
+    above = out_dir.absolute().parent
+    while not above.exists() and above != above.parent:
+        above = above.parent
+    if not above.is_dir():
+        raise AshitaError(f"{out_dir}: cannot be created ({above} is not a folder)")
+    if not os.access(above, os.W_OK | os.X_OK):
+        raise AshitaError(f"{out_dir}: cannot be created ({above} is not writable)")
     if out_dir.is_dir():
         foreign = _is_output_set(out_dir, known)
         if foreign is not None:

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from ashita import checks
 from ashita.backends.embedding import TextEncoder
 from ashita.data import Absence, Grounding, PrimitiveSet, SceneGraph, TaskHierarchy
 from ashita.data.scene_graph import Layer, SceneNode
@@ -59,6 +60,13 @@ class AbsenceConfig:
     most similar to the name for one of the item's kind, and ground the item there instead."""
     calibrate: bool = True
     """Replace raw confidences by calibrated probabilities (the shipped `calibration.json`)."""
+
+    def __post_init__(self) -> None:
+        checks.finite("margin", self.margin, -2.0, 2.0)  # a difference of cosines
+        checks.unit_interval("keep_probability", self.keep_probability)
+        checks.integer("nearest_names", self.nearest_names, 1, 10_000)
+        checks.finite("name_tolerance", self.name_tolerance, 0.0, 2.0)
+        checks.integer("alternatives", self.alternatives, 0, 1_000_000)
 
 
 @dataclass(frozen=True)

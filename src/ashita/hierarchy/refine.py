@@ -44,6 +44,7 @@ class RefineConfig:
         checks.unit_interval("task_threshold", self.task_threshold)
         checks.integer("words_per_primitive", self.words_per_primitive, 1, 1000)
         checks.integer("max_suggestions", self.max_suggestions, 0, 10_000)
+        checks.unit_interval("substitute_similarity", self.substitute_similarity)
 
 
 @dataclass(frozen=True)

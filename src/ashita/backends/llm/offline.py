@@ -34,10 +34,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ashita import checks
 from ashita.backends.embedding import DEFAULT_ENCODER, TextEncoder, make_encoder
 from ashita.backends.llm.base import Query
 from ashita.backends.llm.knowledge import Knowledge, KnownSubtask, load_knowledge
-from ashita.errors import BackendError
+from ashita.errors import BackendError, ConfigError
 from ashita.text.vocab import STOP_WORDS, normalise_words
 from ashita.text.vocab import content_words as _content
 from ashita.text.vocab import stem as _stem
@@ -102,6 +103,27 @@ class OfflineConfig:
     """Fewer fitting steps than this: further retrieved activities, then `decompose`, add more."""
     decompose_min_relevance: float = 0.4
     """Least relevance of a scene object to the task for `decompose` to make a step of it."""
+
+    def __post_init__(self) -> None:
+        for name in ("embedding_weight", "subtask_to_activity", "merge_ratio", "tie_margin",
+                     "resolve_min_similarity", "ground_min_similarity",
+                     "previous_step_similarity", "new_step_activity_ratio"):  # fmt: skip
+            checks.unit_interval(name, getattr(self, name))
+        checks.integer("max_subtasks", self.max_subtasks, 1, 1000)
+        checks.integer("quick_subtasks", self.quick_subtasks, 1, 1000)
+        for name in ("derived_weight", "narrow_penalty", "fit_threshold", "scene_name_similarity",
+                     "fill_relevance", "decompose_min_relevance"):  # fmt: skip
+            checks.unit_interval(name, getattr(self, name))
+        checks.integer("retrieve", self.retrieve, 1, 1000)
+        checks.integer("support_items", self.support_items, 0, 1000)
+        checks.integer("min_steps", self.min_steps, 0, 1000)
+        if not isinstance(self.confident_match, (tuple, list)) or len(self.confident_match) != 2:
+            raise ConfigError(f"confident_match must be two numbers, got {self.confident_match!r}")
+        low, high = self.confident_match
+        checks.unit_interval("confident_match[0]", low)
+        checks.unit_interval("confident_match[1]", high)
+        if not low < high:
+            raise ConfigError(f"confident_match must rise, got {self.confident_match}")
 
 
 REQUIRED = 0.92
