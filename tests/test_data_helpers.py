@@ -118,3 +118,36 @@ def test_scene_graph_index_lookups():
     assert again == graph and [n.id for n in again.children("s")] == ["i1", "i2"]
     graph.layer(Layer.ITEMS).clear()  # callers get copies, not the index
     assert len(graph.layer(Layer.ITEMS)) == 2
+
+
+def test_word_bank_labels_a_scene_once_and_context_grounding_uses_the_pipelines_bank(
+    encoder, monkeypatch
+):
+    from ashita.backends.llm import make_llm
+    from ashita.demo import DEMO_TASKS, demo_scene
+    from ashita.hierarchy.refine import initial_hierarchy
+    from ashita.hierarchy.wordbank import WordBank
+    from ashita.pipeline import run_pipeline
+
+    prims = demo_scene()
+    bank = WordBank.build(encoder)
+    calls = []
+    original = WordBank.nearest
+
+    def counted(self, features, k):
+        calls.append((id(self), k, len(features)))
+        return original(self, features, k)
+
+    monkeypatch.setattr(WordBank, "nearest", counted)
+    labels = bank.nearest_labels(prims.features)
+    assert labels == bank.nearest_labels(prims.features) and len(labels) == len(prims)
+    assert len(calls) == 1  # the second call is served from the cache
+    built = []
+    monkeypatch.setattr(
+        WordBank, "build", classmethod(lambda cls, *a, **k: built.append(1) or bank)
+    )
+    llm = make_llm("offline")
+    run_pipeline(prims, initial_hierarchy(list(DEMO_TASKS), llm), encoder, llm, wordbank=bank)
+    assert not built  # nothing rebuilt a bank: context grounding used the pipeline's
+    whole_scene = [c for c in calls if c[1] == 1 and c[2] == len(prims)]
+    assert len(whole_scene) == 1  # the scene was labelled once for all rounds

@@ -171,7 +171,7 @@ def _run_pipeline(
 
     def ground(hierarchy: TaskHierarchy) -> tuple[SceneHierarchy, TaskHierarchy]:
         nonlocal assessment
-        scene = scene_hierarchy_update(prims, hierarchy, encoder, config.scene, priors)
+        scene = scene_hierarchy_update(prims, hierarchy, encoder, config.scene, priors, wordbank)
         if not assessing:
             return scene, apply_groundings(hierarchy, scene.groundings)
         assert wordbank is not None  # built above whenever absence is assessed

@@ -296,6 +296,7 @@ def ground_in_context(
     relevance: np.ndarray,
     config: ContextConfig,
     encoder=None,
+    wordbank=None,
 ) -> ContextChoice:
     """Choose, per task, one instance for each of its items (null task excluded).
 
@@ -315,7 +316,8 @@ def ground_in_context(
         if rooms_of_items:
             from ashita.hierarchy.wordbank import WordBank
 
-            labels = [best[0][0] for best in WordBank.build(encoder).nearest(prims.features, 1)]
+            bank = wordbank if wordbank is not None else WordBank.build(encoder)
+            labels = list(bank.nearest_labels(prims.features))
             for room in sorted({room for room, _ in rooms_of_items.values()}):
                 anchors[room] = room_anchor_positions(prims, labels, rooms[room])
     scale = 2 * config.sigma**2

@@ -21,6 +21,7 @@ from ashita.hierarchy.context import ContextConfig, context_nodes, ground_in_con
 from ashita.hierarchy.entities import EntityIndex
 from ashita.hierarchy.spatial import spatial_relevance
 from ashita.hierarchy.top_down import SceneHierarchy, assemble, build_nodes, top_down_prune
+from ashita.hierarchy.wordbank import WordBank
 
 
 class GroundingStrategy(str, Enum):
@@ -80,8 +81,12 @@ def scene_hierarchy_update(
     encoder: TextEncoder,
     config: SceneUpdateConfig | None = None,
     spatial_priors: dict[str, tuple[np.ndarray, float]] | None = None,
+    wordbank: WordBank | None = None,
 ) -> SceneHierarchy:
-    """Build the task-driven scene graph of `prims` for `hierarchy` (null task added here)."""
+    """Build the task-driven scene graph of `prims` for `hierarchy` (null task added here).
+
+    `wordbank`: the pipeline's word bank (context grounding labels the scene with it to find rooms;
+    without one it builds the default bank)."""
     config = config or SceneUpdateConfig()
     if len(prims) == 0:
         raise AshitaError(f"scene '{prims.name}' has no primitives to ground in")
@@ -106,7 +111,9 @@ def scene_hierarchy_update(
     )
     bu = bottom_up(index, relevance, kept, config.bottom_up)
     if config.grounding is GroundingStrategy.CONTEXT:
-        choice = ground_in_context(index, bu, prims, sims, relevance, config.context, encoder)
+        choice = ground_in_context(
+            index, bu, prims, sims, relevance, config.context, encoder, wordbank
+        )
         return assemble(context_nodes(index, bu, choice), index, bu, prims)
     nodes = build_nodes(bu)
     if config.top_down:

@@ -104,6 +104,7 @@ class WordBank:
         self.embeddings = normalise_rows(embeddings)
         self.embeddings.setflags(write=False)
         self.encoder_spec = encoder_spec
+        self._label_cache: dict[tuple, tuple[str, ...]] = {}
 
     @classmethod
     def build(cls, encoder: TextEncoder, config: WordBankConfig | None = None) -> WordBank:
@@ -149,6 +150,15 @@ class WordBank:
         if not np.all(np.isfinite(features)):
             raise ValueError("features hold NaN or infinite values")
         return normalise_rows(features) @ self.embeddings.T
+
+    def nearest_labels(self, features: np.ndarray) -> tuple[str, ...]:
+        """The most similar name of each feature row, computed once per feature array and bank
+        (the alternating rounds relabel the same scene)."""
+        features = np.ascontiguousarray(features)
+        key = (features.shape, str(features.dtype), hashlib.sha256(features.tobytes()).hexdigest())
+        if key not in self._label_cache:
+            self._label_cache[key] = tuple(best[0][0] for best in self.nearest(features, 1))
+        return self._label_cache[key]
 
     def nearest(self, features: np.ndarray, k: int) -> list[list[tuple[str, float]]]:
         """The k most similar names per feature row, best first, with their cosine similarities.
