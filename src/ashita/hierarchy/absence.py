@@ -24,6 +24,7 @@ all their steps are right. See docs/absence-and-confidence.md.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -135,10 +136,11 @@ def _canonical(name: str) -> str:
 
 def same_kind(a: str, b: str) -> bool:
     """Whether two names denote the same kind of object (`ashita.text.kinds` when available)."""
+    kinds: Any = None
     try:
-        from ashita.text import kinds  # type: ignore[attr-defined]  # issue 11.3; optional until it lands
+        from ashita.text import kinds  # type: ignore[no-redef]  # issue 11.3
     except ImportError:
-        kinds = None
+        pass
     if kinds is not None and hasattr(kinds, "same_kind"):
         try:
             if kinds.same_kind(a, b):
