@@ -64,8 +64,10 @@ def test_top_level_counts_the_levels():
 
 
 def test_merge_joins_same_label_overlapping_nodes_transitively():
-    nodes = two_levels()
-    merge_overlapping(nodes, PRIMS, KEPT)
+    before = two_levels()
+    nodes = merge_overlapping(before, PRIMS, KEPT)
+    # a new table: the input is untouched
+    assert all(n.alive for n in before) and before[0].children == [0, 1] and before[0].mass == 0.4
     # item 1's box (1.2 +- 0.5) touches item 0's (0 .. 0.5 +- 0.5): merged into the heavier root 0
     assert nodes[0].alive and not nodes[1].alive and nodes[2].alive and nodes[3].alive
     assert nodes[0].children == [0, 1, 2] and nodes[0].primitives == [0, 1, 2]
@@ -80,8 +82,7 @@ def test_merge_joins_same_label_overlapping_nodes_transitively():
 
 
 def test_null_pruning_removes_null_nodes_and_their_descendants():
-    nodes = two_levels()
-    prune_null(nodes, {2: {1}, 1: set()})  # subtask label 1 is the null subtask
+    nodes = prune_null(two_levels(), {2: {1}, 1: set()})  # subtask label 1 is the null subtask
     assert not nodes[7].alive and not nodes[3].alive  # the subtask node and its item
     assert all(nodes[k].alive for k in (0, 1, 2, 4, 5, 6))
 
@@ -90,7 +91,7 @@ def test_keep_most_confident_prunes_the_rest_top_level_first():
     nodes = two_levels()
     nodes[5].mass = 0.9  # the most confident node of subtask 0
     marginals = [np.array([0.5, 0.5]), np.array([0.5, 0.5])]
-    keep_most_confident(nodes, marginals)
+    nodes = keep_most_confident(nodes, marginals)
     assert [k for k, n in enumerate(nodes) if n.alive] == [1, 3, 5, 7]
 
 
@@ -98,11 +99,12 @@ def test_primitive_pruning_keeps_the_best_primitive_and_those_touching_it():
     prims = prims_at([[0, 0, 0], [0.8, 0, 0], [3, 0, 0]], size=1.0)
     nodes = [node(1, 0, [0, 1, 2], parent=1), node(2, 0, [0])]
     relevance = np.array([[0.2, 0.8], [0.9, 0.1], [0.95, 0.05]])  # row 2 is the best for label 0
-    prune_primitives(nodes, np.arange(3), prims, relevance)
+    nodes = prune_primitives(nodes, np.arange(3), prims, relevance)
     assert nodes[0].children == [2] and nodes[0].primitives == [2]
     relevance[2, 0] = 0.1  # now row 1 is the best: row 0 touches it, row 2 does not
-    nodes = [node(1, 0, [0, 1, 2], parent=1), node(2, 0, [0])]
-    prune_primitives(nodes, np.arange(3), prims, relevance)
+    nodes = prune_primitives(
+        [node(1, 0, [0, 1, 2], parent=1), node(2, 0, [0])], np.arange(3), prims, relevance
+    )
     assert nodes[0].children == [0, 1] and nodes[1].primitives == [0, 1]
 
 
@@ -110,5 +112,5 @@ def test_nodes_left_without_children_are_pruned():
     prims = prims_at([[0, 0, 0]])
     nodes = [node(1, 0, [0], parent=1), node(2, 0, [0])]
     nodes[0].alive = False  # its only item is gone
-    prune_primitives(nodes, np.arange(1), prims, np.array([[1.0, 0.0]]))
+    nodes = prune_primitives(nodes, np.arange(1), prims, np.array([[1.0, 0.0]]))
     assert not nodes[1].alive and nodes[1].children == []

@@ -117,5 +117,5 @@ def scene_hierarchy_update(
         return assemble(context_nodes(index, bu, choice), index, bu, prims)
     nodes = build_nodes(bu)
     if config.top_down:
-        top_down_prune(nodes, index, bu, prims, relevance)
+        nodes = top_down_prune(nodes, index, bu, prims, relevance)
     return assemble(nodes, index, bu, prims)

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy import sparse
@@ -79,7 +80,7 @@ def build_nodes(bu: BottomUp) -> list[Node]:
     return nodes
 
 
-def top_level(nodes: list[Node]) -> int:
+def top_level(nodes: Sequence[Node]) -> int:
     """The highest level among the nodes (3 for items, subtasks, tasks; 0 without nodes)."""
     return max((n.level for n in nodes), default=0)
 
@@ -123,8 +124,25 @@ def _overlap_groups(labels: np.ndarray, mins: np.ndarray, maxs: np.ndarray) -> n
     return np.asarray([first[c] for c in component.tolist()], dtype=np.int64)
 
 
-def merge_overlapping(nodes: list[Node], prims: PrimitiveSet, kept_rows: np.ndarray) -> None:
-    """Merge alive nodes of one level with the same label whose boxes overlap (transitively)."""
+def copy_nodes(nodes: Sequence[Node]) -> list[Node]:
+    """A new node table equal to `nodes` (no list or array shared with it)."""
+    return [
+        replace(n, p_t=n.p_t.copy(), children=list(n.children), primitives=list(n.primitives))
+        for n in nodes
+    ]
+
+
+def merge_overlapping(
+    nodes: Sequence[Node], prims: PrimitiveSet, kept_rows: np.ndarray
+) -> list[Node]:
+    """A new table: alive nodes of one level with the same label whose boxes overlap (transitively)
+    merged into one. The input is left as it is."""
+    out = copy_nodes(nodes)
+    _merge_overlapping(out, prims, kept_rows)
+    return out
+
+
+def _merge_overlapping(nodes: list[Node], prims: PrimitiveSet, kept_rows: np.ndarray) -> None:
     top = top_level(nodes)
     for level in range(1, top + 1):
         keys = [k for k, n in enumerate(nodes) if n.alive and n.level == level and n.primitives]
@@ -175,30 +193,49 @@ def prune(nodes: list[Node], key: int) -> None:
 
 
 def top_down_prune(
-    nodes: list[Node], index: EntityIndex, bu: BottomUp, prims: PrimitiveSet, relevance: np.ndarray
-) -> None:
-    """docs/method.md, section 4, top-down: merge, null pruning, most-confident per entity, primitive pruning.
+    nodes: Sequence[Node],
+    index: EntityIndex,
+    bu: BottomUp,
+    prims: PrimitiveSet,
+    relevance: np.ndarray,
+) -> list[Node]:
+    """docs/method.md, section 4, top-down: merge, null pruning, most-confident per entity, primitive
+    pruning. Returns a new node table; the input is left as it is.
 
     relevance: p(item | primitive) for all N scene primitives (primitive confidences).
     """
-    merge_overlapping(nodes, prims, bu.kept_rows)
-    prune_null(nodes, index.null_rows())
-    keep_most_confident(nodes, [bu.p_x @ t for t in bu.p_t_given_x])
-    prune_primitives(nodes, bu.kept_rows, prims, relevance)
+    out = copy_nodes(nodes)
+    _merge_overlapping(out, prims, bu.kept_rows)
+    _prune_null(out, index.null_rows())
+    _keep_most_confident(out, [bu.p_x @ t for t in bu.p_t_given_x])
+    _prune_primitives(out, bu.kept_rows, prims, relevance)
+    return out
 
 
-def prune_null(nodes: list[Node], null_rows: dict[int, set[int]]) -> None:
-    """Prune every node (with its descendants) labelled with an entity of the null task."""
+def prune_null(nodes: Sequence[Node], null_rows: dict[int, set[int]]) -> list[Node]:
+    """A new table with every node (and its descendants) labelled with a null-task entity pruned."""
+    out = copy_nodes(nodes)
+    _prune_null(out, null_rows)
+    return out
+
+
+def _prune_null(nodes: list[Node], null_rows: dict[int, set[int]]) -> None:
     for k, node in enumerate(nodes):
         if node.alive and node.label in null_rows.get(node.level, set()):
             prune(nodes, k)
 
 
-def keep_most_confident(nodes: list[Node], marginals: list[np.ndarray]) -> None:
-    """Per entity keep only its most confident node, top level first; prune the others.
+def keep_most_confident(nodes: Sequence[Node], marginals: list[np.ndarray]) -> list[Node]:
+    """A new table keeping per entity only its most confident node, top level first.
 
     marginals[k - 1]: p(t_k) of level k (the confidence denominator).
     """
+    out = copy_nodes(nodes)
+    _keep_most_confident(out, marginals)
+    return out
+
+
+def _keep_most_confident(nodes: list[Node], marginals: list[np.ndarray]) -> None:
     for level in range(top_level(nodes), 0, -1):
         best: dict[int, tuple[float, int]] = {}
         for k, node in enumerate(nodes):
@@ -213,10 +250,18 @@ def keep_most_confident(nodes: list[Node], marginals: list[np.ndarray]) -> None:
 
 
 def prune_primitives(
+    nodes: Sequence[Node], kept_rows: np.ndarray, prims: PrimitiveSet, relevance: np.ndarray
+) -> list[Node]:
+    """A new table in which each item node keeps its most confident primitive (p(x | t) ~ p(t | x))
+    and those whose boxes intersect it; nodes left without primitives are pruned."""
+    out = copy_nodes(nodes)
+    _prune_primitives(out, kept_rows, prims, relevance)
+    return out
+
+
+def _prune_primitives(
     nodes: list[Node], kept_rows: np.ndarray, prims: PrimitiveSet, relevance: np.ndarray
 ) -> None:
-    """Each item node keeps its most confident primitive (p(x | t) ~ p(t | x)) and those whose boxes
-    intersect it; nodes left without primitives are pruned."""
     for node in nodes:
         if not (node.alive and node.level == 1):
             continue
