@@ -99,7 +99,7 @@ class OfflineConfig:
     fill_relevance: float = 1.0
     """Besides fitting known steps, `decompose` adds a step for each scene object at least this
     relevant to the task (1.0: the task names it)."""
-    min_steps: int = 2
+    min_steps: int = 3
     """Fewer fitting steps than this: further retrieved activities, then `decompose`, add more."""
     decompose_min_relevance: float = 0.4
     """Least relevance of a scene object to the task for `decompose` to make a step of it."""
@@ -359,10 +359,11 @@ class OfflineReasoner:
 
     def scene_name(self, item: str, scene: Sequence[str]) -> str | None:
         """The scene's name for what `item` denotes: the same name, else a name of the same kind
-        (`ashita.text.kinds`: exact kind, then kind through the head noun, then a close hypernym),
-        else, when the kinds cannot tell, a name whose embedding is close; None when the scene
-        holds nothing of its kind."""
-        from ashita.text.kinds import exact_kind_of, kind_of, same_kind
+        (`ashita.text.kinds`: exact kind, then kind through the head noun, then a kind of it: a
+        "coffee table" for "table", never a broader name: not "furniture" for "sofa"), else, when
+        the kinds cannot tell, a name whose embedding is close; None when the scene holds nothing
+        of its kind."""
+        from ashita.text.kinds import exact_kind_of, is_a, kind_of
 
         key = _readable(item).lower()
         by_key = {_readable(n).lower(): n for n in scene}
@@ -378,7 +379,7 @@ class OfflineReasoner:
                 if kind_of(name) == mine:
                     return name
             for name in scene:
-                if same_kind(key, name):
+                if is_a(name, mine):
                     return name
         unknown = [k for k, n in enumerate(scene) if mine is None or kind_of(n) is None]
         if not unknown:
@@ -484,12 +485,13 @@ class OfflineReasoner:
             return None
         description = sub.description
         items: list[str] = []
+        keep = 1 + self.config.support_items
         for item, name in zip(sub.items, names, strict=True):
             if name is None or name in items:
                 continue
             items.append(name)
             shown = _readable(name)
-            if shown != item:
+            if shown != item and len(items) <= keep:
                 description = re.sub(rf"\b{re.escape(item)}\b", shown, description)
         return {"description": description, "items": items, "activity": sub.activity}
 
