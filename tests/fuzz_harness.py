@@ -822,6 +822,8 @@ METHOD_OPTIONS: dict[str, tuple[list[str], list[str]]] = {
     "--config": ([], ["/nonexistent/config.json", "/dev/null", "/etc"]),
     "--solver": (["hib", "recursive-ib"], ["ib", ""]),
 }
+# flags that set the same setting
+ALIASES = [{"--llm-timeout", "--models.llm-timeout"}, {"--encoder", "--models.encoder"}]
 COMMAND_OPTIONS: dict[str, dict[str, tuple[list[str], list[str]]]] = {
     "run": {**METHOD_OPTIONS, "--task": (["clean the sink", "\x1b[2Jx"], ["", "   ", "\t"])},
     "ground": METHOD_OPTIONS,
@@ -878,6 +880,8 @@ def command_line(draw) -> tuple[list[str], bool]:
     if command == "run" and not draw(st.booleans()):
         positional = [*positional, "--task", "x"]
     chosen = draw(st.lists(st.sampled_from(sorted(options)), min_size=0, max_size=4, unique=True))
+    for group in ALIASES:  # two spellings of one setting: the last one given wins, keep one
+        chosen = [c for c in chosen if c not in group or c == next(x for x in chosen if x in group)]
     argv = [command, *positional]
     invalid = False
     for name in chosen:
