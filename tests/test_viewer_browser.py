@@ -32,7 +32,9 @@ pytestmark = pytest.mark.skipif(
 )
 
 
-def run_chromium(tmp_path: Path, page: Path, *extra: str, url_suffix: str = "") -> str:
+def run_chromium(
+    tmp_path: Path, page: Path, *extra: str, url_suffix: str = "", size: str = "1280,800"
+) -> str:
     """Run headless chromium offline on `page`; return its stdout."""
     args = [
         CHROMIUM,
@@ -48,7 +50,7 @@ def run_chromium(tmp_path: Path, page: Path, *extra: str, url_suffix: str = "") 
         "--hide-scrollbars",
         f"--user-data-dir={tmp_path / 'profile'}",
         "--virtual-time-budget=2000",
-        "--window-size=1280,800",
+        f"--window-size={size}",
         *extra,
         page.resolve().as_uri() + url_suffix,
     ]
@@ -164,3 +166,48 @@ def test_page_screenshot(tmp_path, page):
     keep = os.environ.get("ASHITA_VIEWER_SCREENSHOT")
     if keep:
         shutil.copyfile(shot, keep)
+
+
+@pytest.mark.parametrize("size", ["1000,700", "1600,900"])
+def test_page_readable_at_two_window_sizes(tmp_path, page, size):
+    """The legend covers no node, no two labels overlap, a label's full text is on hover."""
+    status = viewer_status(run_chromium(tmp_path, page, "--dump-dom", size=size))
+    assert status["ok"], status
+    assert status["legendHits"] == 0, status
+    assert status["labels"]["overlaps"] == 0, status
+    assert status["labels"]["labelled"] >= 1
+    shot = tmp_path / f"viewer-{size.replace(',', 'x')}.png"
+    run_chromium(tmp_path, page, f"--screenshot={shot}", size=size)
+    data = shot.read_bytes()
+    width, height = int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+    assert f"{width},{height}" == size
+    keep = os.environ.get("ASHITA_VIEWER_SCREENSHOT_DIR")
+    if keep:
+        shutil.copyfile(shot, Path(keep) / shot.name)
+
+
+# clicks a task's entry in the side panel: its branch (subtasks, items) is marked in the panel
+BRANCH = """
+<script>
+setTimeout(function () {
+  document.querySelector("li.task > .entry").click();
+  var marked = Array.prototype.map.call(
+    document.querySelectorAll(".entry.inbranch"), function (e) { return e.textContent; });
+  document.getElementById("ashita-probe").textContent = JSON.stringify(marked);
+}, 100);
+</script>
+<pre id="ashita-probe" hidden></pre>
+</body>"""
+
+
+def test_click_on_a_task_highlights_its_branch(tmp_path, page):
+    driven = tmp_path / "branch.html"
+    driven.write_text(page.read_text(encoding="utf-8").replace("</body>", BRANCH), encoding="utf-8")
+    dom = run_chromium(tmp_path, driven, "--dump-dom")
+    assert viewer_status(dom)["ok"]
+    marked = json.loads(
+        html.unescape(
+            re.search(r'<pre id="ashita-probe" hidden="">(.*?)</pre>', dom, re.S).group(1)
+        )
+    )
+    assert len(marked) >= 2 and any("prepare for dinner" in m for m in marked)

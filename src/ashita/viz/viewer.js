@@ -79,7 +79,14 @@
     var pts = [];
     nodes.forEach(function (n) { if (n.corners) pts.push.apply(pts, n.corners); else pts.push(n.pos); });
     if (!pts.length) pts = [B.lo, B.hi];
-    var tanY = Math.tan(cam.fov / 2) * 0.86, tanX = tanY * (V.W / V.H) * 0.9;
+    // leave the legend's corner free: give up a strip beside it or above it, whichever is smaller
+    var lg = legendRect(), stripX = 0, stripY = 0;
+    if (lg) {
+      var wx = lg[2] + 6, hy = V.H - lg[1] + 6;
+      if (wx / V.W <= hy / V.H) stripX = wx; else stripY = hy;
+    }
+    var usableW = Math.max(1, V.W - stripX), usableH = Math.max(1, V.H - stripY);
+    var tanY = Math.tan(cam.fov / 2) * 0.86 * (usableH / V.H), tanX = Math.tan(cam.fov / 2) * 0.86 * (V.W / V.H) * 0.9 * (usableW / V.W);
     for (var pass = 0; pass < 3; pass++) {
       reset();
       cam.dist = 0;
@@ -95,8 +102,10 @@
         sy = [Math.min(sy[0], c[1] / (c[2] + d)), Math.max(sy[1], c[1] / (c[2] + d))];
       });
       home.dist = d;
-      // shift the target so the projected extent is centred (a pan at the target's depth)
-      var mx = ((sx[0] + sx[1]) / 2) * d, my = ((sy[0] + sy[1]) / 2) * d;
+      // shift the target so the projected extent is centred in the usable area (a pan at the
+      // target's depth); the usable area's centre is offset by half the strip
+      var offX = -(stripX / 2) / V.f, offY = -(stripY / 2) / V.f;
+      var mx = ((sx[0] + sx[1]) / 2 + offX) * d, my = ((sy[0] + sy[1]) / 2 + offY) * d;
       for (var i = 0; i < 3; i++) home.target[i] += mx * V.right[i] + my * V.up[i];
     }
     reset();
@@ -152,12 +161,22 @@
     });
     return focus;
   }
+  function markBranch(focus) {
+    Object.keys(entries).forEach(function (entity) { entries[entity].classList.remove("inbranch"); });
+    if (!focus) return;
+    Object.keys(focus).forEach(function (id) {
+      var n = byId[id];
+      if (n && n.entity && entries[n.entity]) entries[n.entity].classList.add("inbranch");
+    });
+  }
   function select(ids, entry) {
     if (selected && selected.entry) selected.entry.classList.remove("selected");
+    markBranch(null);
     if (!ids || !ids.length) { selected = null; requestDraw(); return; }
     var ring = {};
     ids.forEach(function (id) { ring[id] = true; });
     selected = { ids: ring, focus: lineage(ids), entry: entry || null };
+    markBranch(selected.focus);
     if (entry) {
       entry.classList.add("selected");
       if (entry.scrollIntoView) entry.scrollIntoView({ block: "nearest" });
@@ -300,43 +319,80 @@
     });
     drawLabels(shown);
   }
+  var labelPicks = [], labelStats = { labelled: 0, unlabelled: 0, overlaps: 0 };
   function drawLabels(shown) {
-    // obstacles: every drawn disc; labels are tried right, left, above and below their node
+    // obstacles: every drawn disc and the legend; labels are tried at 8 directions around their
+    // node at growing distances (a leader line joins a distant label to its node); a label that
+    // finds no free spot is left out (the tooltip names it) unless it is a task or selected
     var placed = shown.map(function (d) { return [d.x - d.r, d.y - d.r, d.x + d.r, d.y + d.r, d.node.id]; });
+    var legend = legendRect();
+    if (legend) placed.push(legend.concat([null]));
     var order = { tasks: 0, subtasks: 1, items: 2 };
-    var labelItems = counts.items <= 40;
+    var labelItems = counts.items <= 60;
+    labelPicks = [];
+    labelStats = { labelled: 0, unlabelled: 0, overlaps: 0 };
     function free(rect, own) {
       return !placed.some(function (q) {
         return q[4] !== own && rect[0] < q[2] && rect[2] > q[0] && rect[1] < q[3] && rect[3] > q[1];
       });
     }
+    var DIRS = [[1, 0], [-1, 0], [0, -1], [0, 1], [1, -1], [-1, -1], [1, 1], [-1, 1]];
     shown.slice().sort(function (a, b) { return order[a.node.layer] - order[b.node.layer] || a.depth - b.depth; }).forEach(function (d) {
       var n = d.node, layer = n.layer;
       var forced = selected && selected.ids[n.id];
       if (dim(n.id) || (layer === "items" && !labelItems && !forced)) return;
-      var text = n.name.length > 34 ? n.name.slice(0, 32) + "…" : n.name;
+      var text = n.name.length > 40 ? n.name.slice(0, 38) + "…" : n.name;
       var size = layer === "tasks" ? 12.5 : layer === "subtasks" ? 11.5 : 11;
       ctx.font = (layer === "tasks" ? "650 " : layer === "subtasks" ? "600 " : "") + size + "px " + FONT;
-      var w = ctx.measureText(text).width, g = d.r + 5;
-      var spots = [[d.x + g, d.y + size * 0.35], [d.x - g - w, d.y + size * 0.35], [d.x - w / 2, d.y - g], [d.x - w / 2, d.y + g + size * 0.8]];
-      var spot = null;
-      for (var i = 0; i < spots.length && !spot; i++) {
-        var r = [spots[i][0] - 2, spots[i][1] - size, spots[i][0] + w + 2, spots[i][1] + 3];
-        if (r[0] >= 0 && r[2] <= V.W && free(r, n.id)) spot = spots[i];
+      var w = ctx.measureText(text).width, spot = null, far = false;
+      for (var ring = 0; ring < 4 && !spot; ring++) {
+        var g = d.r + 5 + ring * 14;
+        for (var i = 0; i < DIRS.length && !spot; i++) {
+          var dx = DIRS[i][0], dy = DIRS[i][1];
+          var x = dx > 0 ? d.x + g : dx < 0 ? d.x - g - w : d.x - w / 2;
+          var y = dy < 0 ? d.y - g : dy > 0 ? d.y + g + size * 0.8 : d.y + size * 0.35;
+          if (dx !== 0 && dy !== 0) y = d.y + dy * (g * 0.7) + size * 0.35;
+          var r = [x - 2, y - size, x + w + 2, y + 3];
+          if (r[0] >= 0 && r[2] <= V.W && r[1] >= 0 && r[3] <= V.H && free(r, n.id)) {
+            spot = [x, y];
+            far = ring > 0;
+          }
+        }
       }
       if (!spot) {
-        if (layer !== "tasks" && !forced) return; // crowded: the tooltip still names it
-        spot = spots[0];
+        if (layer !== "tasks" && !forced) { labelStats.unlabelled += 1; return; }
+        spot = [d.x + d.r + 5, d.y + size * 0.35];
+        if (!free([spot[0] - 2, spot[1] - size, spot[0] + w + 2, spot[1] + 3], n.id)) labelStats.overlaps += 1;
       }
-      placed.push([spot[0] - 2, spot[1] - size, spot[0] + w + 2, spot[1] + 3, null]);
+      labelStats.labelled += 1;
+      var rect = [spot[0] - 2, spot[1] - size, spot[0] + w + 2, spot[1] + 3];
+      placed.push(rect.concat([null]));
+      labelPicks.push({ node: n, rect: rect });
+      var c = RGB[layer];
+      var ink = "rgb(" + Math.round(c[0] * 0.62) + "," + Math.round(c[1] * 0.62) + "," + Math.round(c[2] * 0.62) + ")";
+      if (far) {
+        var lx = Math.max(rect[0], Math.min(d.x, rect[2])), ly = Math.max(rect[1], Math.min(d.y, rect[3]));
+        ctx.beginPath();
+        ctx.moveTo(d.x, d.y);
+        ctx.lineTo(lx, ly);
+        ctx.strokeStyle = rgba(layer, 0.5);
+        ctx.lineWidth = 0.8;
+        ctx.stroke();
+      }
       ctx.lineJoin = "round";
       ctx.lineWidth = 3.5;
       ctx.strokeStyle = "rgba(255,255,255,0.92)";
       ctx.strokeText(text, spot[0], spot[1]);
-      var c = RGB[layer];
-      ctx.fillStyle = "rgb(" + Math.round(c[0] * 0.62) + "," + Math.round(c[1] * 0.62) + "," + Math.round(c[2] * 0.62) + ")";
+      ctx.fillStyle = ink;
       ctx.fillText(text, spot[0], spot[1]);
     });
+  }
+  // the legend's box in canvas pixels (labels avoid it; the home view leaves room for it)
+  function legendRect() {
+    var el = document.getElementById("legend");
+    if (!el || !el.offsetWidth) return null;
+    var a = el.getBoundingClientRect(), b = canvas.getBoundingClientRect();
+    return [a.left - b.left - 4, a.top - b.top - 4, a.right - b.left + 4, a.bottom - b.top + 4];
   }
   function draw() {
     frames += 1;
@@ -373,11 +429,25 @@
       drawnNodes: drawnNodes,
       frames: frames,
       selected: selected ? Object.keys(selected.ids) : [],
+      labels: labelStats,
+      legendHits: legendHits(),
+      view: [Math.round(V.W), Math.round(V.H)],
     });
+  }
+
+  // drawn nodes and primitive centres that the legend covers (the home view should leave none)
+  function legendHits() {
+    var r = legendRect();
+    if (!r) return 0;
+    return picks.filter(function (p) { return p.x >= r[0] && p.x <= r[2] && p.y >= r[1] && p.y <= r[3]; }).length;
   }
 
   // ---------- picking and tooltip ----------
   function pickAt(x, y) {
+    for (var k = labelPicks.length - 1; k >= 0; k--) {
+      var lr = labelPicks[k].rect;
+      if (x >= lr[0] && x <= lr[2] && y >= lr[1] && y <= lr[3]) return labelPicks[k].node;
+    }
     var best = null, bestD = Infinity;
     for (var i = picks.length - 1; i >= 0; i--) {
       var p = picks[i];
