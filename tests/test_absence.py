@@ -15,6 +15,7 @@ from ashita.errors import FormatError
 from ashita.eval.absence_suite import AbsenceScores, score_absence, world_cases
 from ashita.hierarchy.absence import same_kind
 from ashita.hierarchy.calibration import (
+    FEATURES,
     Calibration,
     Logistic,
     ModePair,
@@ -168,7 +169,7 @@ def test_ece_by_hand():
 
 def test_calibration_file_round_trip(tmp_path):
     cal = Calibration(
-        models={"context": ModePair(Logistic((0.1,) * 6, -0.2), Logistic((1.0,), 0.5))},
+        models={"context": ModePair(Logistic((0.1,) * len(FEATURES), -0.2), Logistic((1.0,), 0.5))},
         info={"fitted_on": "test"},
     )
     save_calibration(cal, tmp_path / "c.json")
@@ -180,7 +181,7 @@ def test_calibration_file_round_trip(tmp_path):
     bad = cal.to_json()
     bad["models"]["context"]["item"]["weights"] = [1.0]
     (tmp_path / "bad.json").write_text(json.dumps(bad))
-    with pytest.raises(FormatError, match="6 finite weights"):
+    with pytest.raises(FormatError, match=f"{len(FEATURES)} finite weights"):
         load_calibration(tmp_path / "bad.json")
 
 

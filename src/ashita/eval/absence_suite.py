@@ -27,7 +27,7 @@ import numpy as np
 from ashita.data import Item, PrimitiveSet, Subtask, Task, TaskHierarchy
 from ashita.eval.hm3d_vocab import HM3D_SYNONYMS
 from ashita.eval.world import SceneObject, Setting, generate_house, make_tasks, perceive
-from ashita.hierarchy.absence import same_kind
+from ashita.hierarchy.absence import head_related, same_kind
 from ashita.hierarchy.wordbank import load_wordbank
 from ashita.text.vocab import STRUCTURE_WORDS, match_key
 
@@ -48,7 +48,11 @@ class AbsenceCase:
     def kind_objects(self, name: str) -> tuple[SceneObject, ...]:
         """Perceived objects of the item name's kind."""
         seen = set(self.primitive_to_object.tolist())
-        return tuple(o for o in self.objects if o.id in seen and same_kind(o.label, name))
+        return tuple(
+            o
+            for o in self.objects
+            if o.id in seen and (same_kind(o.label, name) or head_related(name, o.label))
+        )
 
 
 def _spoken(label: str) -> str:
@@ -56,7 +60,9 @@ def _spoken(label: str) -> str:
 
 
 def _holds(labels: Sequence[str], name: str) -> bool:
-    return any(same_kind(label, name) for label in labels)
+    """The scene holds the name's kind: an object of the same kind, or one whose name the item's
+    is a compound of or that is a compound of the item's (the relation the decision accepts)."""
+    return any(same_kind(label, name) or head_related(name, label) for label in labels)
 
 
 def foreign_names(
@@ -117,7 +123,11 @@ def world_cases(
         removed = {
             o.id
             for o in house.objects
-            if any(same_kind(n, r) for n in _shown_names(o.label) for r in removed_labels)
+            if any(
+                same_kind(n, r) or head_related(r, n)
+                for n in _shown_names(o.label)
+                for r in removed_labels
+            )
         }
         kept_labels = [o.label for o in house.objects if o.id not in removed]
         foreign = foreign_names(kept_labels + removed_labels, encoder, rng, len(tasks))

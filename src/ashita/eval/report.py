@@ -376,7 +376,7 @@ def confidence_records(
     object) and each task (right: all its steps right, confidence its grounding's). Task analysis:
     each grounded item (right: on an object of its kind). Ungrounded entities say nothing."""
     from ashita.eval.metrics import points_in_boxes
-    from ashita.hierarchy.absence import same_kind
+    from ashita.hierarchy.absence import head_related, same_kind
 
     out = _empty_records()
     if mode is Mode.GROUNDING:
@@ -400,7 +400,9 @@ def confidence_records(
         g = item.grounding
         if g is None:
             continue
-        kind = [o for o in objects if same_kind(o.label, item.name)]
+        kind = [
+            o for o in objects if same_kind(o.label, item.name) or head_related(item.name, o.label)
+        ]
         ok = False
         if kind:
             mins = np.stack([o.mins for o in kind])

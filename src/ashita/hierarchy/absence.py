@@ -92,6 +92,9 @@ class Evidence:
     raw_confidence: float
     row: int = -1
     """Scene row of the primitive this evidence is about."""
+    clarity: float = 0.0
+    """Median over the scene's primitives of their best word-bank cosine: how cleanly the map's
+    features name household objects (a clean map's near 1, a noisy one's lower)."""
     alternative: Evidence | None = None
     """When the chosen primitive is of another kind: evidence about a primitive that is of the
     item's kind (the grounding moves there)."""
@@ -111,6 +114,7 @@ class Evidence:
                 float(self.kind_match),
                 self.standout,
                 np.log1p(self.twins),
+                self.clarity,
             ]
         )
 
@@ -150,6 +154,13 @@ def same_kind(a: str, b: str) -> bool:
     return _canonical(a) == _canonical(b)
 
 
+def head_related(item: str, name: str) -> bool:
+    """One name is the other with modifiers in front: a "dining table" is a table, a "floor lamp"
+    request is met by what the map calls a lamp (English compounds name their kind last)."""
+    a, b = _canonical(item), _canonical(name)
+    return a != b and (a.endswith(" " + b) or b.endswith(" " + a))
+
+
 def collect_evidence(
     hierarchy: TaskHierarchy,
     groundings: dict[str, Grounding],
@@ -166,6 +177,7 @@ def collect_evidence(
     sims = cosine_similarities(prims.unit_features(), encoder.encode(names))  # (N, names)
     column = {name: k for k, name in enumerate(names)}
     bank = wordbank.similarities(prims.features)  # (N, bank)
+    clarity = float(np.median(bank.max(axis=1)))
     row_of = prims.index_of()
     nearest_cache: dict[int, list[tuple[str, float]]] = {}
 
@@ -179,7 +191,9 @@ def collect_evidence(
         s = sims[:, column[name]]
         best = nearest(row)
         top = best[0][1]
-        kind = any(
+        # Same kind among the nearest names; a compound relation only with the best name (a plant's
+        # third-nearest "flower pot" must not make a cooking pot present).
+        kind = head_related(name, best[0][0]) or any(
             same_kind(name, bank_name)
             for bank_name, sim in best
             if sim >= top - config.name_tolerance
@@ -197,6 +211,7 @@ def collect_evidence(
             twins=int(np.sum(others >= s[row] - 0.02)),
             raw_confidence=float(grounding.confidence) if grounding is not None else 0.0,
             row=row,
+            clarity=clarity,
         )
 
     out: dict[str, Evidence] = {}

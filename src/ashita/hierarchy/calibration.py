@@ -23,7 +23,15 @@ from ashita.data.io import read_json, require
 
 CALIBRATION_FORMAT = "ashita.calibration/1"
 CALIBRATION_RESOURCE = "calibration.json"
-FEATURES = ("logit_raw", "similarity", "margin", "kind_match", "standout", "log1p_twins")
+FEATURES = (
+    "logit_raw",
+    "similarity",
+    "margin",
+    "kind_match",
+    "standout",
+    "log1p_twins",
+    "scene_clarity",
+)
 
 
 def _sigmoid(z: np.ndarray | float) -> np.ndarray | float:
