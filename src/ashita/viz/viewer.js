@@ -79,14 +79,7 @@
     var pts = [];
     nodes.forEach(function (n) { if (n.corners) pts.push.apply(pts, n.corners); else pts.push(n.pos); });
     if (!pts.length) pts = [B.lo, B.hi];
-    // leave the legend's corner free: give up a strip beside it or above it, whichever is smaller
-    var lg = legendRect(), stripX = 0, stripY = 0;
-    if (lg) {
-      var wx = lg[2] + 6, hy = V.H - lg[1] + 6;
-      if (wx / V.W <= hy / V.H) stripX = wx; else stripY = hy;
-    }
-    var usableW = Math.max(1, V.W - stripX), usableH = Math.max(1, V.H - stripY);
-    var tanY = Math.tan(cam.fov / 2) * 0.86 * (usableH / V.H), tanX = Math.tan(cam.fov / 2) * 0.86 * (V.W / V.H) * 0.9 * (usableW / V.W);
+    var tanY = Math.tan(cam.fov / 2) * 0.86, tanX = tanY * (V.W / V.H) * 0.9;
     for (var pass = 0; pass < 3; pass++) {
       reset();
       cam.dist = 0;
@@ -102,10 +95,8 @@
         sy = [Math.min(sy[0], c[1] / (c[2] + d)), Math.max(sy[1], c[1] / (c[2] + d))];
       });
       home.dist = d;
-      // shift the target so the projected extent is centred in the usable area (a pan at the
-      // target's depth); the usable area's centre is offset by half the strip
-      var offX = -(stripX / 2) / V.f, offY = -(stripY / 2) / V.f;
-      var mx = ((sx[0] + sx[1]) / 2 + offX) * d, my = ((sy[0] + sy[1]) / 2 + offY) * d;
+      // shift the target so the projected extent is centred (a pan at the target's depth)
+      var mx = ((sx[0] + sx[1]) / 2) * d, my = ((sy[0] + sy[1]) / 2) * d;
       for (var i = 0; i < 3; i++) home.target[i] += mx * V.right[i] + my * V.up[i];
     }
     reset();
@@ -387,7 +378,7 @@
       ctx.fillText(text, spot[0], spot[1]);
     });
   }
-  // the legend's box in canvas pixels (labels avoid it; the home view leaves room for it)
+  // the legend's box in canvas pixels (it sits in the side panel; labels would avoid it on the canvas)
   function legendRect() {
     var el = document.getElementById("legend");
     if (!el || !el.offsetWidth) return null;
