@@ -24,7 +24,6 @@ all their steps are right. See docs/absence-and-confidence.md.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import Any
 
 import numpy as np
 
@@ -131,7 +130,7 @@ class Assessment:
 
 
 def _canonical(name: str) -> str:
-    # Fallback until `ashita.text.kinds` is installed: the HM3D label -> bank name synonym map.
+    # The HM3D label -> bank name synonym map, for names the kinds tables do not know.
     from ashita.eval.hm3d_vocab import HM3D_SYNONYMS
 
     key = match_key(name)
@@ -139,19 +138,11 @@ def _canonical(name: str) -> str:
 
 
 def same_kind(a: str, b: str) -> bool:
-    """Whether two names denote the same kind of object (`ashita.text.kinds` when available)."""
-    kinds: Any = None
-    try:
-        from ashita.text import kinds  # type: ignore[no-redef]  # issue 11.3
-    except ImportError:
-        pass
-    if kinds is not None and hasattr(kinds, "same_kind"):
-        try:
-            if kinds.same_kind(a, b):
-                return True
-        except Exception:  # noqa: BLE001 - a kinds table gap must not stop grounding
-            pass
-    return _canonical(a) == _canonical(b)
+    """Whether two names denote the same kind of object: `ashita.text.kinds` (synsets), else the
+    word bank's HM3D synonym map."""
+    from ashita.text import kinds
+
+    return kinds.same_kind(a, b) or _canonical(a) == _canonical(b)
 
 
 def head_related(item: str, name: str) -> bool:
