@@ -107,7 +107,12 @@ def test_gt_segments_associate_to_their_object(clean_room):
 
 def test_optimisation_reduces_primitive_error_under_drift(drifting_room):
     root, rendered = drifting_room
-    result = run_frontend(root, FrontendConfig(segmenter="gt"))
+    # A small room of landmark-sized boxes under strong rotation drift: every primitive and every
+    # segment is a landmark here (the defaults keep big objects and cut segments out of the graph).
+    everything = OptimisationConfig(
+        max_landmark_extent=0.0, observation_sigma_size=0.0, landmark_truncated=True
+    )
+    result = run_frontend(root, FrontendConfig(segmenter="gt", optimisation=everything))
     assert result.association_accuracy() >= 0.95
     before = _center_errors(result, result.centers_before_optimisation)
     after = _center_errors(result, result.primitives.centers)

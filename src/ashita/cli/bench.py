@@ -91,7 +91,56 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "--fresh", action="store_true", help="ignore cached cells and recompute them"
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bar or tables")
+    _add_rgbd_arguments(parser)
     return parser
+
+
+def _add_rgbd_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--rgbd",
+        action="store_true",
+        help="add the rgbd setting: the first --rgbd-houses houses rendered to RGB-D, rebuilt by "
+        "the frontend and grounded (cached in OUT/rgbd-cache; writes OUT/frontend.md, .json)",
+    )
+    parser.add_argument(
+        "--rgbd-houses", type=int, default=3, metavar="N", help="houses of the rgbd setting (3)"
+    )
+    parser.add_argument(
+        "--rgbd-segmenter",
+        choices=["gt", "graph"],
+        default="gt",
+        help="segmenter of the rgbd setting (default gt masks)",
+    )
+
+
+def _rgbd_cases(args: argparse.Namespace, out: Path) -> list:
+    """The rgbd setting's cases and what the frontend built ([] without --rgbd)."""
+    if not args.rgbd:
+        return []
+    from ashita.eval.rgbd import RGBDConfig, build_rgbd_cases, cache_dir_default
+
+    config = RGBDConfig(
+        max_houses=args.rgbd_houses,
+        segmenter=args.rgbd_segmenter,
+        cache_dir=cache_dir_default(out),
+    )
+    return build_rgbd_cases(
+        quick=args.quick, encoder_spec=args.encoder, seed=args.seed, config=config
+    )
+
+
+def _write_frontend_report(built: list, grid, cases, methods, out: Path, quiet: bool) -> None:
+    if not built:
+        return
+    from ashita.data.io import atomic_write_text
+    from ashita.eval.rgbd import frontend_markdown, frontend_report
+
+    report = frontend_report(built, grid, cases, methods)
+    atomic_write_json(out / "frontend.json", report)
+    text = frontend_markdown(report)
+    atomic_write_text(out / "frontend.md", text)
+    if not quiet:
+        say(text)
 
 
 def _modes(text: str) -> tuple[Mode, ...]:
@@ -131,6 +180,10 @@ def run(args: argparse.Namespace) -> int:
         cases = build_relational_suite(
             dev=suite == "relational-dev", encoder_spec=args.encoder, seed=args.seed
         )
+    if args.rgbd and suite != "standard":
+        raise AshitaError("--rgbd renders the standard suite's houses; drop --suite or --rgbd")
+    built = _rgbd_cases(args, out)
+    cases += [case for case, _ in built]
     write_suite(cases, out / "cases")
     llm_cache = args.llm_cache
     if llm_cache is None and args.llm != "offline":
@@ -166,6 +219,7 @@ def run(args: argparse.Namespace) -> int:
     }
     report = summarise(grid, cases, methods, meta)
     write_report(report, out)
+    _write_frontend_report(built, grid, cases, methods, out, args.quiet)
     atomic_write_json(
         out / "config.json",
         {
@@ -181,7 +235,10 @@ def run(args: argparse.Namespace) -> int:
             f"wrote {out}/results.md, results.json, results.png ({time.perf_counter() - start:.1f} s)"
         )
     # last: the report files above are one set (the cell cache is resume state, not listed)
-    write_manifest(out, {"command": "bench"}, [*REPORT_FILES, "config.json", "cases"])
+    frontend_files = ["frontend.md", "frontend.json"] if built else []
+    write_manifest(
+        out, {"command": "bench"}, [*REPORT_FILES, *frontend_files, "config.json", "cases"]
+    )
     return failure_exit(report.errors, out)
 
 

@@ -169,24 +169,39 @@ def build_suite(
     x 2 settings = 24 cases. Same arguments, same cases (byte-identical once written).
     """
     encoder = make_encoder(encoder_spec)
-    n_houses = config.quick_houses if quick else config.full_houses
     cases: list[BenchmarkCase] = []
-    for index in range(n_houses):
-        every = config.twin_heavy_every
-        twin_heavy = every > 0 and index % every == every - 1
-        house_config = replace(config.house, twin_heavy=twin_heavy)
+    for name, house_seed, house_config in suite_houses(quick, seed, config):
         cases.extend(
             build_house_cases(
-                _house_seed(seed, index),
+                house_seed,
                 house_config,
                 encoder,
-                name=f"house{index:02d}",
+                name=name,
                 n_tasks=config.tasks_per_house,
                 settings=config.settings,
                 perception=config.perception,
             )
         )
     return cases
+
+
+def suite_houses(
+    quick: bool = False, seed: int = 0, config: SuiteConfig = SuiteConfig()
+) -> list[tuple[str, int, HouseConfig]]:
+    """(name, seed, config) of every house of the suite, in suite order."""
+    n_houses = config.quick_houses if quick else config.full_houses
+    houses = []
+    for index in range(n_houses):
+        every = config.twin_heavy_every
+        twin_heavy = every > 0 and index % every == every - 1
+        houses.append(
+            (
+                f"house{index:02d}",
+                _house_seed(seed, index),
+                replace(config.house, twin_heavy=twin_heavy),
+            )
+        )
+    return houses
 
 
 def build_house_cases(
@@ -205,6 +220,8 @@ def build_house_cases(
     cases = []
     for setting in settings:
         setting = Setting(setting)
+        if setting is Setting.RGBD:
+            raise FormatError("the rgbd setting is built by ashita.eval.rgbd.build_rgbd_cases")
         salt = list(Setting).index(setting)
         prims, prim_to_obj = perceive(
             house, setting, encoder, np.random.default_rng([house_seed, 2, salt]), perception
@@ -261,7 +278,7 @@ def load_case(directory: str | os.PathLike) -> BenchmarkCase:
         setting = Setting(obj["setting"])
     except ValueError:
         raise FormatError(
-            f"{path}: unknown setting '{obj['setting']}' (expected gt or realistic)"
+            f"{path}: unknown setting '{obj['setting']}' (expected gt, realistic or rgbd)"
         ) from None
     objects = tuple(
         _object_from_json(o, path, k) for k, o in enumerate(_list(obj, "objects", path))

@@ -28,6 +28,8 @@ class Setting(str, Enum):
     """One primitive per object, ground-truth box, feature = text embedding of the label."""
     REALISTIC = "realistic"
     """Part primitives, noisy boxes and features, spurious primitives, a few missed objects."""
+    RGBD = "rgbd"
+    """The gt objects rendered to RGB-D and rebuilt by the frontend (`ashita.eval.rgbd`)."""
 
 
 @dataclass(frozen=True)

@@ -3,10 +3,14 @@
 Score of new observation i and existing primitive j (docs/method.md, section 2):
     s(i, j) = w_text * cos(f_i, f_j) + w_visual * sum of keypoint-match scores
 between the keypoints inside i's segment and those stored for j from its last observations.
-An optional penalty `w_distance` per metre between centroids breaks ties between look-alikes
-(off with w_distance = 0). Candidates are the primitives whose centroid lies within `candidate_radius` of i's centroid;
-a Hungarian assignment maximises the total score, pairs below `min_score` are not matched, and
-unmatched observations start new primitives.
+An optional penalty `w_distance` per metre between i's centroid and j's box (0 inside the box; the
+centroid distance with `distance_to_box` off) breaks ties between look-alikes (off with
+w_distance = 0). Candidates are the primitives whose centroid lies within `candidate_radius` of i's
+centroid, and those whose box (grown by `candidate_box_margin`) holds i's centroid: a partial view of
+a big object (one end of a sofa) has its centroid far from the object's but inside its box.
+A Hungarian assignment maximises the total score, pairs below `min_score` are not matched, and
+unmatched observations start new primitives. Fragments that this frame-to-frame step leaves apart
+are merged by `ashita.frontend.merging`.
 """
 
 from __future__ import annotations
@@ -30,13 +34,20 @@ class AssociationConfig:
     """Weight of the feature cosine."""
     w_visual: float = 0.02
     """Weight of the summed keypoint-match scores (each in (0, 1])."""
-    w_distance: float = 0.2
-    """Penalty per metre between centroids: a tie-breaker beyond the score of docs/method.md, section 2, for look-alike
-    neighbours (two chairs with the same label); 0 gives exactly that score."""
+    w_distance: float = 1.0
+    """Penalty per metre between the observation's centroid and the primitive's box (or centroid,
+    see `distance_to_box`): a tie-breaker beyond the score of docs/method.md, section 2, for
+    look-alike neighbours (two chairs with the same label); 0 gives exactly that score."""
+    distance_to_box: bool = True
+    """Measure the penalty's distance to the primitive's robust box (0 inside it) rather than to
+    its centroid, so that views of different ends of one big object are not penalised."""
     min_score: float = 0.75
     """Smallest score accepted as a match."""
     candidate_radius: float = 1.0
-    """Only primitives whose centroid is this close (metres) are candidates."""
+    """Primitives whose centroid is this close (metres) are candidates."""
+    candidate_box_margin: float = 0.1
+    """Primitives whose robust box grown by this margin (metres) holds the observation's centroid
+    are candidates too (negative: off)."""
     keypoint_memory: int = 2
     """A primitive keeps the keypoints of this many of its latest observations."""
     max_stored_keypoints: int = 400
@@ -148,16 +159,32 @@ class PrimitiveMap:
         if n == 0 or m == 0:
             return scores, candidate
         centroids = np.stack([p.centroid for p in self.primitives])
+        new_centroids = np.stack([o.centroid_world for o in new])
         tree = cKDTree(centroids)
         for i, obs in enumerate(new):
             candidate[i, tree.query_ball_point(obs.centroid_world, cfg.candidate_radius)] = True
+        if cfg.candidate_box_margin >= 0 or cfg.distance_to_box:
+            boxes = [p.box(cfg.box_std_clip) for p in self.primitives]
+            lo = np.array([b[0] for b in boxes])
+            hi = np.array([b[1] for b in boxes])
+        if cfg.candidate_box_margin >= 0:
+            margin = cfg.candidate_box_margin
+            candidate |= np.all(
+                (new_centroids[:, None] >= lo[None] - margin)
+                & (new_centroids[:, None] <= hi[None] + margin),
+                axis=2,
+            )
         rows, cols = np.nonzero(candidate)
         new_features = np.stack([o.feature for o in new])
         features = np.stack([p.feature for p in self.primitives])
         scores[rows, cols] = cfg.w_text * np.einsum("kd,kd->k", new_features[rows], features[cols])
         if cfg.w_distance:
-            new_centroids = np.stack([o.centroid_world for o in new])
-            gaps = np.linalg.norm(new_centroids[rows] - centroids[cols], axis=1)
+            if cfg.distance_to_box:
+                points = new_centroids[rows]
+                outside = np.maximum(lo[cols] - points, 0.0) + np.maximum(points - hi[cols], 0.0)
+                gaps = np.linalg.norm(outside, axis=1)
+            else:
+                gaps = np.linalg.norm(new_centroids[rows] - centroids[cols], axis=1)
             scores[rows, cols] -= cfg.w_distance * gaps
         if self.matcher is not None and cfg.w_visual != 0:
             stored = {j: self.primitives[j].stored_keypoints() for j in np.unique(cols)}

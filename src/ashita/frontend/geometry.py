@@ -51,9 +51,13 @@ def backproject(
     cy: float,
     min_depth: float,
     max_depth: float,
+    offset: tuple[int, int] = (0, 0),
 ) -> np.ndarray:
-    """Camera-frame points (M, 3) of the mask's pixels whose depth lies in [min_depth, max_depth]."""
+    """Camera-frame points (M, 3) of the mask's pixels whose depth lies in [min_depth, max_depth].
+
+    `mask` covers `depth` from pixel (row, col) = `offset` on (a window of the image)."""
     rows, cols = np.nonzero(mask)
+    rows, cols = rows + offset[0], cols + offset[1]
     z = depth[rows, cols].astype(np.float64)
     keep = (z >= min_depth) & (z <= max_depth)
     rows, cols, z = rows[keep], cols[keep], z[keep]
@@ -94,6 +98,10 @@ class BackprojectionConfig:
     """Segments with fewer valid inlier points are dropped."""
     border_margin: int = 2
     """A segment within this many pixels of the image border counts as truncated."""
+    surface_thickness: float = 0.02
+    """A segment's box reaches this far (metres) behind its visible surface along the viewing
+    rays: the surface seen has the object's body behind it, so a thin object (a mirror, a rug)
+    gets a box around its body rather than a box in front of it (0: the visible points only)."""
 
 
 def hull_vertices(points: np.ndarray) -> np.ndarray:
@@ -123,8 +131,14 @@ class CameraStats:
     """(H, 3) convex-hull vertices of the camera-frame points."""
 
     @classmethod
-    def of(cls, points: np.ndarray) -> CameraStats:
-        return cls(points.shape[0], points.sum(axis=0), points.T @ points, hull_vertices(points))
+    def of(cls, points: np.ndarray, thickness: float = 0.0) -> CameraStats:
+        """Statistics of (M, 3) camera-frame points; with `thickness`, the hull (hence the box)
+        also holds the points pushed that far away from the camera along their rays."""
+        outline = points
+        if thickness > 0 and points.shape[0]:
+            norms = np.maximum(np.linalg.norm(points, axis=1, keepdims=True), 1e-9)
+            outline = np.concatenate([points, points * (1.0 + thickness / norms)])
+        return cls(points.shape[0], points.sum(axis=0), points.T @ points, hull_vertices(outline))
 
     def in_world(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(mins, maxs, point_sum, point_sq_sum) of the points moved to the world by `pose`."""
@@ -177,21 +191,33 @@ def segment_cloud(
     intrinsics_fxfycxcy: tuple[float, float, float, float],
     pose: np.ndarray,
     config: BackprojectionConfig,
+    window: tuple[slice, slice] | None = None,
 ) -> SegmentCloud | None:
-    """Back-project one segment, reject outliers and move it to the world frame (None if too few)."""
+    """Back-project one segment, reject outliers and move it to the world frame (None if too few).
+
+    `mask` is full-frame, or covers only `window` (row and column slices of the image, as
+    `scipy.ndimage.find_objects` gives them)."""
     fx, fy, cx, cy = intrinsics_fxfycxcy
     border = config.border_margin
-    truncated = (
-        bool(
-            mask[:border].any()
-            or mask[-border:].any()
-            or mask[:, :border].any()
-            or mask[:, -border:].any()
+    height, width = depth.shape
+    r0, c0 = (window[0].start or 0, window[1].start or 0) if window is not None else (0, 0)
+    r1, c1 = r0 + mask.shape[0], c0 + mask.shape[1]
+    truncated = False
+    if border > 0:
+        # Only the mask rows/columns that lie within `border` of the image edge matter.
+        top = max(0, border - r0)
+        bottom = min(mask.shape[0], max(0, r1 - (height - border)))
+        left = max(0, border - c0)
+        right = min(mask.shape[1], max(0, c1 - (width - border)))
+        truncated = bool(
+            (top and mask[:top].any())
+            or (bottom and mask[mask.shape[0] - bottom :].any())
+            or (left and mask[:, :left].any())
+            or (right and mask[:, mask.shape[1] - right :].any())
         )
-        if border > 0
-        else False
+    points = backproject(
+        depth, mask, fx, fy, cx, cy, config.min_depth, config.max_depth, offset=(r0, c0)
     )
-    points = backproject(depth, mask, fx, fy, cx, cy, config.min_depth, config.max_depth)
     if points.shape[0] > config.max_points:
         stride = points.shape[0] / config.max_points
         points = points[(np.arange(config.max_points) * stride).astype(np.int64)]

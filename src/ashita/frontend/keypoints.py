@@ -35,6 +35,15 @@ class Keypoints:
         rows = np.clip(self.xy[:, 1].astype(np.int64), 0, segments.shape[0] - 1)
         return self.select(np.flatnonzero(segments[rows, cols] == label))
 
+    def by_label(self, segments: np.ndarray, k: int) -> list[Keypoints]:
+        """The keypoints of each segment 1..k of a label image (one lookup for all segments)."""
+        cols = np.clip(self.xy[:, 0].astype(np.int64), 0, segments.shape[1] - 1)
+        rows = np.clip(self.xy[:, 1].astype(np.int64), 0, segments.shape[0] - 1)
+        labels = segments[rows, cols]
+        order = np.argsort(labels, kind="stable")
+        bounds = np.searchsorted(labels[order], np.arange(1, k + 2))
+        return [self.select(order[bounds[j] : bounds[j + 1]]) for j in range(k)]
+
     @staticmethod
     def concatenate(parts: list[Keypoints]) -> Keypoints:
         return Keypoints(

@@ -1,6 +1,7 @@
 """Joint optimisation of camera poses and primitive positions in a GTSAM factor graph.
 
-Variables: one Pose3 per frame (camera-to-world) and one Point3 per primitive. Factors: a prior on
+Variables: one Pose3 per frame (camera-to-world) and one Point3 per landmark primitive (see
+`OptimisationConfig.max_landmark_extent`). Factors: a prior on
 each pose from the input trajectory (the first one tight, to fix the gauge), BetweenFactorPose3 on
 consecutive poses with the trajectory's relative motion (odometry), and one CustomFactor per
 observation: the primitive's position seen in the camera frame, `pose.transformTo(point)`, against
@@ -39,8 +40,17 @@ class OptimisationConfig:
     observation_sigma_spread: float = 0.1
     """Extra noise per metre of the segment's RMS spread: a partial view of a big object moves
     its centroid more."""
+    observation_sigma_size: float = 0.5
+    """Extra noise per metre of the landmark's largest box side: the centroid of the visible
+    surface moves with the viewpoint by up to half the object's depth."""
     truncated_sigma_factor: float = 2.0
     """Noise multiplier for segments cut by the image border (their centroid is biased)."""
+    max_landmark_extent: float = 1.2
+    """Only primitives whose box's largest side is at most this (metres) enter the graph as
+    landmarks (0: all): the centroid of a partial or one-sided view of a bigger object moves with
+    the viewpoint, and treating it as a fixed point bends an exact trajectory."""
+    landmark_truncated: bool = False
+    """Also use segments cut by the image border as landmark observations."""
     huber: float = 1.345
     """Huber threshold (in sigmas) on observation residuals; wrong associations get less pull."""
     max_iterations: int = 100
@@ -82,13 +92,15 @@ def optimise_poses_and_points(
     observation_spreads: np.ndarray,
     observation_truncated: np.ndarray,
     config: OptimisationConfig,
+    observation_sizes: np.ndarray | None = None,
 ) -> OptimisationResult:
     """Optimise poses and primitive positions.
 
     trajectory: (N, 4, 4) input poses (priors and odometry); initial_poses: (N, 4, 4) start values;
     initial_points: (M, 3); observation_*: per observation the frame index (K,), the primitive
     index (K,), the segment centroid in the camera frame (K, 3), the segment's spread (K,) and
-    whether it touched the image border (K,).
+    whether it touched the image border (K,); `observation_sizes` (K,): the largest box side of
+    the observed primitive (metres; adds `observation_sigma_size` noise per metre).
     """
     gtsam = _gtsam()
     n_frames, n_points = trajectory.shape[0], initial_points.shape[0]
@@ -122,15 +134,22 @@ def optimise_poses_and_points(
     for j in range(n_points):
         values.insert(p(j), np.asarray(initial_points[j], dtype=np.float64))
     huber = gtsam.noiseModel.mEstimator.Huber.Create(config.huber)
-    for frame, point, centroid, spread, truncated in zip(
+    sizes = (
+        np.zeros(len(observation_frames))
+        if observation_sizes is None
+        else np.asarray(observation_sizes, dtype=np.float64)
+    )
+    for frame, point, centroid, spread, truncated, size in zip(
         observation_frames,
         observation_points,
         observation_centroids,
         observation_spreads,
         observation_truncated,
+        sizes,
         strict=True,
     ):
         sigma = config.observation_sigma + config.observation_sigma_spread * float(spread)
+        sigma += config.observation_sigma_size * float(size)
         if truncated:
             sigma *= config.truncated_sigma_factor
         noise = gtsam.noiseModel.Robust.Create(huber, gtsam.noiseModel.Isotropic.Sigma(3, sigma))

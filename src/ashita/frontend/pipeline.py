@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy import ndimage
 
 from ashita.backends.embedding import DEFAULT_ENCODER
 from ashita.data import PrimitiveSet, save_scene
@@ -38,6 +39,7 @@ from ashita.frontend.keypoints import (
     ORBConfig,
     make_matcher,
 )
+from ashita.frontend.merging import MergeConfig, merge_fragments
 from ashita.frontend.optimise import OptimisationConfig, optimise_poses_and_points
 from ashita.frontend.segment import (
     GraphSegmenterConfig,
@@ -81,6 +83,8 @@ class FrontendConfig:
     lightglue: LightGlueConfig = LightGlueConfig()
     backprojection: BackprojectionConfig = BackprojectionConfig()
     association: AssociationConfig = AssociationConfig()
+    merging: MergeConfig = MergeConfig()
+    """Merging of fragment primitives across views (boxes, features, co-visibility)."""
     optimisation: OptimisationConfig = OptimisationConfig()
 
     def __post_init__(self) -> None:
@@ -169,7 +173,7 @@ class Frontend:
         self.poses = self.input_poses.copy()
         self._done = 0
         self._optimised_upto = 0
-        self._counts = {"segments": 0, "no_feature": 0, "no_depth": 0}
+        self._counts = {"segments": 0, "no_feature": 0, "no_depth": 0, "merged": 0}
         self._optimisation_runs: list[dict[str, float]] = []
 
     def __len__(self) -> int:
@@ -186,6 +190,9 @@ class Frontend:
         observations = self._observe(frame, position, self.poses[position])
         self.map.add_frame(observations)
         self._done += 1
+        merge_every = self.config.merging.every
+        if merge_every > 0 and self._done % merge_every == 0:
+            self._counts["merged"] += merge_fragments(self.map, self.config.merging)
         every = self.config.optimisation.every
         if self.config.optimisation.enabled and every > 0 and self._done % every == 0:
             self._optimise()
@@ -202,23 +209,33 @@ class Frontend:
         else:
             instances = np.full(k, -1, dtype=np.int64)
         keypoints = self.matcher.detect(frame.color) if self.matcher is not None else None
+        keypoints_by_label = keypoints.by_label(segments, k) if keypoints is not None else None
         intr = self.sequence.intrinsics
         observations = []
+        # One bounding window per segment: masks are built inside it, never over the full frame.
+        windows = ndimage.find_objects(segments, max_label=k)
         for label in range(1, k + 1):
             if not ok[label - 1]:
                 self._counts["no_feature"] += 1
                 continue
+            window = windows[label - 1]
+            if window is None:
+                self._counts["no_depth"] += 1
+                continue
             cloud = segment_cloud(
                 frame.depth,
-                segments == label,
+                segments[window] == label,
                 (intr.fx, intr.fy, intr.cx, intr.cy),
                 pose,
                 self.config.backprojection,
+                window=window,
             )
             if cloud is None:
                 self._counts["no_depth"] += 1
                 continue
-            stats = CameraStats.of(cloud.points_camera)
+            stats = CameraStats.of(
+                cloud.points_camera, self.config.backprojection.surface_thickness
+            )
             mins, maxs, point_sum, point_sq_sum = stats.in_world(pose)
             observations.append(
                 Observation(
@@ -234,36 +251,61 @@ class Frontend:
                     camera_stats=stats,
                     truncated=cloud.truncated,
                     feature=features[label - 1].astype(np.float64),
-                    keypoints=keypoints.inside(segments, label) if keypoints is not None else None,
+                    keypoints=keypoints_by_label[label - 1]
+                    if keypoints_by_label is not None
+                    else None,
                     gt_instance=int(instances[label - 1]),
                 )
             )
         return observations
 
     def _optimise(self) -> None:
-        """Optimise all frames so far; shift the primitives with their optimised positions."""
+        """Optimise all frames so far on the landmark primitives' observations, then re-place
+        every primitive's observations with the optimised poses."""
         done = self._done
+        cfg = self.config.optimisation
         prims = self.map.primitives
-        obs = [o for o in self.map.observations if o.frame < done]
+        clip = self.config.association.box_std_clip
+        # Landmarks: primitives small enough that the centroid of a view does not move with the
+        # viewpoint. A partial view of a bed or one face of a wardrobe would pull the trajectory.
+        sizes = np.array([np.max(p.box(clip)[1] - p.box(clip)[0]) for p in prims]).reshape(-1)
+        landmark = (
+            sizes <= cfg.max_landmark_extent
+            if cfg.max_landmark_extent > 0
+            else np.ones(len(prims), bool)
+        )
+        obs = [
+            o
+            for o in self.map.observations
+            if o.frame < done
+            and o.primitive >= 0
+            and landmark[o.primitive]
+            and (cfg.landmark_truncated or not o.truncated)
+        ]
         if not obs or not prims:
             return
+        used = sorted({o.primitive for o in obs})
+        point_of = {j: k for k, j in enumerate(used)}
         result = optimise_poses_and_points(
             trajectory=self.input_poses[:done],
             initial_poses=self.poses[:done],
-            initial_points=np.stack([p.centroid for p in prims]),
+            initial_points=np.stack([prims[j].centroid for j in used]),
             observation_frames=np.array([o.frame for o in obs]),
-            observation_points=np.array([o.primitive for o in obs]),
+            observation_points=np.array([point_of[o.primitive] for o in obs]),
             observation_centroids=np.stack([o.centroid_camera for o in obs]),
             observation_spreads=np.array([o.spread for o in obs]),
             observation_truncated=np.array([o.truncated for o in obs]),
-            config=self.config.optimisation,
+            config=cfg,
+            observation_sizes=sizes[[o.primitive for o in obs]],
         )
         self.poses[:done] = result.poses
-        for prim, point in zip(prims, result.points, strict=True):
-            # Re-place the observations with the optimised poses, then move the primitive onto
-            # its optimised position.
+        points = dict(zip(used, result.points, strict=True))
+        for j, prim in enumerate(prims):
+            # Re-place the observations with the optimised poses; a landmark then moves onto its
+            # optimised position.
             prim.rebuild(self.map.observations, self.poses)
-            prim.shift(point - prim.centroid)
+            if j in points:
+                prim.shift(points[j] - prim.centroid)
         self._optimised_upto = done
         self._optimisation_runs.append(
             {
@@ -275,14 +317,24 @@ class Frontend:
         )
 
     def finish(self) -> FrontendResult:
-        """Optimise (if enabled) and collect the primitives seen often enough."""
-        clip = self.config.association.box_std_clip
-        centers_before = np.array([sum(p.box(clip)) / 2 for p in self.map.primitives]).reshape(
-            -1, 3
-        )
+        """Merge fragments, optimise (if enabled), merge again on the corrected poses and collect
+        the primitives seen often enough."""
+        self._counts["merged"] += merge_fragments(self.map, self.config.merging)
         if self.config.optimisation.enabled and self._optimised_upto < self._done:
             self._optimise()
-        return self._result(centers_before)
+            self._counts["merged"] += merge_fragments(self.map, self.config.merging)
+        return self._result(self._centers_with(self.input_poses))
+
+    def _centers_with(self, poses: np.ndarray) -> np.ndarray:
+        """(M, 3) robust box centres of the current primitives with their observations placed by
+        `poses` (the input trajectory: the centres before any optimisation)."""
+        clip = self.config.association.box_std_clip
+        centers = []
+        for prim in self.map.primitives:
+            placed = dataclasses.replace(prim)
+            placed.rebuild(self.map.observations, poses)
+            centers.append(sum(placed.box(clip)) / 2)
+        return np.array(centers).reshape(-1, 3)
 
     def _result(self, centers_before: np.ndarray) -> FrontendResult:
         cfg = self.config
@@ -327,6 +379,7 @@ class Frontend:
             "segments_without_feature": self._counts["no_feature"],
             "segments_without_depth": self._counts["no_depth"],
             "observations": len(obs),
+            "primitives_merged": self._counts["merged"],
             "primitives_built": len(prims),
             "primitives_kept": int(keep.size),
             "optimisation": self._optimisation_runs,

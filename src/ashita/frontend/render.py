@@ -341,13 +341,16 @@ def look_around_trajectory(
     sweep_deg: float = 40.0,
     sweep_period: int = 10,
     pitch_deg: float = -20.0,
+    up_spin_frames: int = 0,
+    up_pitch_deg: float = 20.0,
 ) -> np.ndarray:
     """(N, 4, 4) camera-to-world poses walking a polyline and looking around.
 
     waypoints: (K, 2) floor positions (z = `height`) or (K, 3) positions. Along each leg the camera
     moves `step` metres per frame, facing the direction of travel swept left and right by
     `sweep_deg` over `sweep_period` frames; at each waypoint it turns a full circle in
-    `spin_frames` frames (0: no turn).
+    `spin_frames` frames (0: no turn), then, with `up_spin_frames`, a second turn looking up at
+    `up_pitch_deg` (to see what hangs from the ceiling).
     """
     points = np.asarray(waypoints, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] not in (2, 3) or len(points) == 0:
@@ -364,6 +367,10 @@ def look_around_trajectory(
         nonlocal counter
         for k in range(spin_frames):
             poses.append(camera_pose(position, start_yaw + 2 * math.pi * k / spin_frames, pitch))
+            counter += 1
+        up = math.radians(up_pitch_deg)
+        for k in range(up_spin_frames):
+            poses.append(camera_pose(position, start_yaw - 2 * math.pi * k / up_spin_frames, up))
             counter += 1
 
     for leg in range(len(points)):

@@ -43,6 +43,9 @@ class SurveyConfig:
     """Camera motion per frame between stops (metres)."""
     camera_height: float = 1.4
     pitch_deg: float = -25.0
+    up_spin_frames: int = 0
+    """Frames of a second turn at each stop looking up at `up_pitch_deg` (0: none)."""
+    up_pitch_deg: float = 20.0
 
     def __post_init__(self) -> None:
         checks.integer("width", self.width, 8, 640)
@@ -73,7 +76,12 @@ def render_survey(
     stops = survey_waypoints(world, spacing=survey.spacing, camera_height=survey.camera_height)
     waypoints = np.column_stack([stops, np.full(len(stops), world.floor_z + survey.camera_height)])
     poses = look_around_trajectory(
-        waypoints, step=survey.step, spin_frames=survey.spin_frames, pitch_deg=survey.pitch_deg
+        waypoints,
+        step=survey.step,
+        spin_frames=survey.spin_frames,
+        pitch_deg=survey.pitch_deg,
+        up_spin_frames=survey.up_spin_frames,
+        up_pitch_deg=survey.up_pitch_deg,
     )
     intrinsics = default_intrinsics(survey.width, survey.height)
     return render_sequence(
