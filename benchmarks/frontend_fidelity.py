@@ -3,6 +3,11 @@
 Run: nice python benchmarks/frontend_fidelity.py [--houses 3] [--variants gt,graph,...]
      [--cache bench-out/rgbd-cache] [--json OUT.json]
 
+Variants: gt (the rgbd setting's defaults: gt masks, box association, merging, exact poses, no
+optimisation), *-before (the association before issue 17: centroid candidates, no merging), graph
+(the weights-free graph segmenter), gt-opt (pose optimisation on exact poses), gt-drift and
+gt-drift-opt (odometry drift of DRIFT m per frame in poses.txt, without and with the optimisation).
+
 For every variant of the rgbd setting (segmenter, association, merging, drift, optimisation) and
 every house it prints fragmentation (primitives per covered object, and the worst object), coverage
 (of all objects and of the visible ones), box IoU (best primitive, union of the object's
@@ -37,8 +42,9 @@ VARIANTS = {
     "gt-no-merge": RGBDConfig(merge=False),
     "graph": RGBDConfig(segmenter="graph"),
     "graph-before": RGBDConfig(segmenter="graph", merge=False, association="centroid"),
+    "gt-opt": RGBDConfig(optimise=True),
     "gt-drift": RGBDConfig(drift=DRIFT),
-    "gt-drift-no-opt": RGBDConfig(drift=DRIFT, optimise=False),
+    "gt-drift-opt": RGBDConfig(drift=DRIFT, optimise=True),
 }
 
 
@@ -48,6 +54,18 @@ def _pct(value: float | None) -> str:
 
 def _num(value: float | None, digits: int = 2) -> str:
     return "-" if value is None else f"{value:.{digits}f}"
+
+
+def _seen(ours: GroundingScores, ref: GroundingScores) -> tuple[float | None, float | None]:
+    """s-acc of both on the steps whose target the frontend built a primitive for."""
+    by_step = {o.step_id: o for o in ref.outcomes}
+    seen = [o for o in ours.outcomes if o.target_perceived]
+    if not seen:
+        return None, None
+    return (
+        sum(o.correct for o in seen) / len(seen),
+        sum(by_step[o.step_id].correct for o in seen) / len(seen),
+    )
 
 
 def main() -> None:
@@ -107,12 +125,13 @@ def main() -> None:
             for house_name, house, score in per_house
         ] + [totals]
         for house_name, s, before, ground, gt, fps in lines:
+            seen, gt_seen = _seen(ground, gt)
             print(
                 f"{name:16s} {house_name:8s} {_num(s.fragmentation):>5s} {s.max_fragments:5d} "
                 f"{_pct(s.coverage):>5s} {_pct(s.visible_coverage):>7s} {_num(s.best_iou):>5s} "
                 f"{_num(s.union_iou):>5s} {_num(before.center_error, 3):>6s} "
                 f"{_num(s.center_error, 3):>6s} {_num(fps, 1):>6s} {_pct(ground.s_acc):>6s} "
-                f"{_pct(gt.s_acc):>6s}"
+                f"{_pct(gt.s_acc):>6s} {_pct(seen):>6s} {_pct(gt_seen):>7s}"
             )
             rows.append(
                 {
@@ -122,6 +141,8 @@ def main() -> None:
                     "frontend_before_optimisation": before.to_json(),
                     "s_acc": ground.s_acc,
                     "gt_s_acc": gt.s_acc,
+                    "s_acc_seen": seen,
+                    "gt_s_acc_seen": gt_seen,
                     "frames_per_second": fps,
                 }
             )
