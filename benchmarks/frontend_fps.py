@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -36,16 +37,22 @@ def main() -> None:
     args = parser.parse_args()
     poses = look_around_trajectory(np.array([[0.0, 0.0]]), spin_frames=args.frames)
     world = room()
-    print(f"{'resolution':>10}  {'segmenter':>9}  {'frames/s':>8}  primitives  association")
+    print(
+        f"{'resolution':>10}  {'segmenter':>9}  {'frames/s':>8}  {'cpu s/frame':>11}  "
+        "primitives  association"
+    )
     for width, height in ((640, 480), (320, 240)):
         with tempfile.TemporaryDirectory() as tmp:
             render_sequence(world, poses, Path(tmp), intrinsics=default_intrinsics(width, height))
             for segmenter in ("gt", "graph"):
+                cpu = time.process_time()
                 result = run_frontend(tmp, FrontendConfig(segmenter=segmenter))
+                cpu = (time.process_time() - cpu) / max(result.stats["frames"], 1)
                 fps = result.stats["frames_per_second"]
                 acc = result.association_accuracy()
                 print(
-                    f"{width}x{height:<4}  {segmenter:>9}  {fps:8.2f}  {len(result.primitives):10d}  {acc:11.3f}"
+                    f"{width}x{height:<4}  {segmenter:>9}  {fps:8.2f}  {cpu:11.3f}  "
+                    f"{len(result.primitives):10d}  {acc:11.3f}"
                 )
 
 

@@ -4,7 +4,7 @@ A case directory holds an `ashita.scene/1` scene (`scene.json` + `features.npy`,
 `ashita.data.save_scene`) and, beside it, `tasks.json`:
 
     {"format": "ashita.bench_tasks/1",
-     "name": str, "house": str, "setting": "gt" | "realistic", "source": "procedural" | "sg3d",
+     "name": str, "house": str, "setting": "gt" | "realistic" | "rgbd", "source": "procedural" | "sg3d",
      "twin_heavy": bool, "encoder": str (same as scene.json),
      "rooms": [{"id", "kind", "name", "min": [3], "max": [3]}]      (may be empty),
      "objects": [{"id": int, "label": str, "room": str | null, "center": [3], "extent": [3],

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ashita import checks
 from ashita.frontend.association import Primitive, PrimitiveMap
 
 
@@ -45,6 +46,14 @@ class MergeConfig:
     """Primitives observed together in more frames than this are kept apart (co-visibility)."""
     max_passes: int = 8
     """Merge passes per call (each pass uses the boxes the previous one produced)."""
+
+    def __post_init__(self) -> None:
+        checks.integer("every", self.every, 0)
+        checks.finite("pad", self.pad, 0.0, checks.MAX_METRES)
+        checks.unit_interval("min_overlap", self.min_overlap)
+        checks.finite("min_cosine", self.min_cosine, -1.0, 1.0)
+        checks.integer("max_shared_frames", self.max_shared_frames, 0)
+        checks.integer("max_passes", self.max_passes, 1, 1000)
 
 
 def _boxes(prims: list[Primitive], std_clip: float, pad: float) -> tuple[np.ndarray, np.ndarray]:

@@ -38,10 +38,20 @@ class SegmentFilterConfig:
 
 
 def relabel(labels: np.ndarray) -> np.ndarray:
-    """Renumber the non-zero labels to 1..K in order of first value (0 stays 0)."""
-    values, inverse = np.unique(labels, return_inverse=True)
-    order = np.arange(values.size) + (0 if values[0] == 0 else 1)
-    return order[inverse.reshape(labels.shape)].astype(np.int32)
+    """Renumber the non-zero labels to 1..K in increasing value (0 stays 0)."""
+    flat = labels.ravel()
+    if flat.size == 0:
+        return labels.astype(np.int32)
+    if flat.min() < 0 or flat.max() > 4 * flat.size + 65536:
+        values, inverse = np.unique(labels, return_inverse=True)
+        order = np.arange(values.size) + (0 if values[0] == 0 else 1)
+        return order[inverse.reshape(labels.shape)].astype(np.int32)
+    # A lookup table over the label values: linear time, no sort of the pixels.
+    present = np.bincount(flat) > 0
+    present[0] = False
+    table = np.zeros(present.size, dtype=np.int32)
+    table[present] = np.arange(1, int(present.sum()) + 1, dtype=np.int32)
+    return table[labels]
 
 
 def filter_segments(
@@ -67,8 +77,16 @@ def majority_instance(segments: np.ndarray, instance: np.ndarray) -> tuple[np.nd
     inside = segments > 0
     seg = segments[inside].astype(np.int64)
     inst = instance[inside].astype(np.int64)
-    pairs, counts = np.unique(seg * (int(inst.max()) + 1) + inst, return_counts=True)
-    pair_seg, pair_inst = pairs // (int(inst.max()) + 1), pairs % (int(inst.max()) + 1)
+    base = int(inst.max()) + 1
+    codes = seg * base + inst
+    if (k + 1) * base <= 4 * codes.size + 65536 and inst.min() >= 0:
+        # Count the (segment, instance) pairs with one bincount: no sort of the pixels.
+        histogram = np.bincount(codes, minlength=(k + 1) * base)
+        pairs = np.flatnonzero(histogram)
+        counts = histogram[pairs]
+    else:
+        pairs, counts = np.unique(codes, return_counts=True)
+    pair_seg, pair_inst = pairs // base, pairs % base
     # For each segment keep its most frequent instance: sort by (segment, count).
     order = np.lexsort((counts, pair_seg))
     last = np.r_[pair_seg[order][1:] != pair_seg[order][:-1], True]

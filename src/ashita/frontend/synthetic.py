@@ -56,6 +56,8 @@ class SurveyConfig:
         checks.finite("step", self.step, 0.01, checks.MAX_METRES)
         checks.finite("camera_height", self.camera_height, -checks.MAX_METRES, checks.MAX_METRES)
         checks.finite("pitch_deg", self.pitch_deg, -90.0, 90.0)
+        checks.integer("up_spin_frames", self.up_spin_frames, 0, 360)
+        checks.finite("up_pitch_deg", self.up_pitch_deg, -90.0, 90.0)
 
 
 def render_survey(
