@@ -247,3 +247,13 @@ def test_rgbd_config_rejects_bad_values():
     ):
         with pytest.raises(AshitaError):
             RGBDConfig(**bad)
+
+
+def test_bench_rgbd_options_are_checked(tmp_path, capsys):
+    from ashita.cli.main import main
+
+    out = str(tmp_path / "o")
+    assert main(["bench", "--rgbd", "--suite", "relational", "--out", out, "--quiet"]) != 0
+    assert "--rgbd" in capsys.readouterr().err
+    assert main(["bench", "--rgbd", "--rgbd-houses", "-1", "--out", out, "--quiet"]) != 0
+    assert "max_houses" in capsys.readouterr().err

@@ -113,17 +113,27 @@ def _add_rgbd_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _rgbd_cases(args: argparse.Namespace, out: Path) -> list:
-    """The rgbd setting's cases and what the frontend built ([] without --rgbd)."""
+def _rgbd_config(args: argparse.Namespace, out: Path):
+    """The rgbd setting's config (None without --rgbd), checked before any work."""
     if not args.rgbd:
-        return []
-    from ashita.eval.rgbd import RGBDConfig, build_rgbd_cases, cache_dir_default
+        return None
+    from ashita.eval.rgbd import RGBDConfig, cache_dir_default
 
-    config = RGBDConfig(
+    if getattr(args, "suite", "standard") != "standard":
+        raise AshitaError("--rgbd renders the standard suite's houses; drop --suite or --rgbd")
+    return RGBDConfig(
         max_houses=args.rgbd_houses,
         segmenter=args.rgbd_segmenter,
         cache_dir=cache_dir_default(out),
     )
+
+
+def _rgbd_cases(args: argparse.Namespace, config) -> list:
+    """The rgbd setting's cases and what the frontend built ([] without --rgbd)."""
+    if config is None:
+        return []
+    from ashita.eval.rgbd import build_rgbd_cases
+
     return build_rgbd_cases(
         quick=args.quick, encoder_spec=args.encoder, seed=args.seed, config=config
     )
@@ -170,6 +180,7 @@ def run(args: argparse.Namespace) -> int:
     out: Path = args.out
     if out.exists() and not out.is_dir():
         raise AshitaError(f"{out}: exists and is not a directory")
+    rgbd = _rgbd_config(args, out)
     # the cache stays (resume state); the report is a new set: its manifest goes first, comes last
     (out / MANIFEST).unlink(missing_ok=True)
     start = time.perf_counter()
@@ -180,9 +191,7 @@ def run(args: argparse.Namespace) -> int:
         cases = build_relational_suite(
             dev=suite == "relational-dev", encoder_spec=args.encoder, seed=args.seed
         )
-    if args.rgbd and suite != "standard":
-        raise AshitaError("--rgbd renders the standard suite's houses; drop --suite or --rgbd")
-    built = _rgbd_cases(args, out)
+    built = _rgbd_cases(args, rgbd)
     cases += [case for case, _ in built]
     write_suite(cases, out / "cases")
     llm_cache = args.llm_cache
