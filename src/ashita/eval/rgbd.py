@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 import ashita
+from ashita import checks
 from ashita.data.io import atomic_write_json, read_json
 from ashita.data.primitives import PrimitiveSet, load_scene
 from ashita.errors import AshitaError
@@ -65,6 +66,11 @@ class RGBDConfig:
     are exact and the optimisation can only move them away (see the closing note of issue 17)."""
     merge: bool = True
     """Merge fragment primitives across views."""
+    min_points: int = 10
+    """Fewest valid depth points a segment needs (the frontend's default is 30): at 160x120 a
+    plate on a table three metres away covers only 20-40 pixels."""
+    min_area_fraction: float = 0.0005
+    """Smallest segment, as a share of the image (the frontend's default is 0.002)."""
     association: str = "box"
     """box: candidates and distance penalty by the primitives' boxes (default); centroid: by their
     centroids only, the frame-to-frame association as it was before fragment merging."""
@@ -80,6 +86,8 @@ class RGBDConfig:
             raise AshitaError("rgbd spin_frames must be >= 1, up_spin_frames >= 0, spacing > 0")
         if not self.drift >= 0:
             raise AshitaError(f"rgbd drift must be >= 0, got {self.drift}")
+        checks.integer("min_points", self.min_points, 1)
+        checks.unit_interval("min_area_fraction", self.min_area_fraction)
         if self.association not in ("box", "centroid"):
             raise AshitaError(f"rgbd association must be box or centroid, got '{self.association}'")
         if self.segmenter not in ("gt", "graph"):
@@ -101,6 +109,8 @@ class RGBDConfig:
     def frontend_json(self) -> dict[str, Any]:
         """The settings that change the frontend's output."""
         return {
+            "min_points": self.min_points,
+            "min_area_fraction": self.min_area_fraction,
             "segmenter": self.segmenter,
             "optimise": self.optimise,
             "merge": self.merge,
@@ -143,6 +153,8 @@ def frontend_config(prims: PrimitiveSet, config: RGBDConfig):
         )
     return replace(
         base,
+        filters=replace(base.filters, min_area_fraction=config.min_area_fraction),
+        backprojection=replace(base.backprojection, min_points=config.min_points),
         association=association,
         merging=replace(base.merging, enabled=config.merge),
         optimisation=replace(base.optimisation, enabled=config.optimise),
