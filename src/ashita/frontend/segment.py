@@ -130,6 +130,11 @@ class GraphSegmenterConfig:
     depth_edge: float = 0.04
     """Neighbouring pixels whose depths differ by more than this share of the nearer depth are
     cut apart."""
+    max_width: int = 320
+    """Frames wider than this are colour-segmented at an integer fraction of their size (at most
+    this wide) and the labels scaled back up; depth edges stay at full size (0: always full
+    size). Felzenszwalb is most of the graph segmenter's time: 640x480 at 320x240 is about 4x
+    faster."""
     filters: SegmentFilterConfig = SegmentFilterConfig()
 
 
@@ -154,15 +159,29 @@ class GraphSegmenter:
 
     def segment(self, frame: RGBDFrame) -> np.ndarray:
         cfg = self.config
-        h, w = frame.depth.shape
+        full_h, full_w = frame.depth.shape
+        factor = -(-full_w // cfg.max_width) if cfg.max_width > 0 else 1
+        color = frame.color
+        if factor > 1:
+            # Block means: each small pixel is the mean colour of a factor x factor block.
+            hh, ww = full_h // factor, full_w // factor
+            block = color[: hh * factor, : ww * factor].reshape(hh, factor, ww, factor, 3)
+            color = block.mean(axis=(1, 3)).astype(np.uint8)
+        h, w = color.shape[:2]
         area_ratio = (h * w) / (640 * 480)
         labels = self._felzenszwalb(
-            frame.color,
+            color,
             scale=cfg.scale * np.sqrt(area_ratio),
             sigma=cfg.sigma * w / 640,
             min_size=max(4, int(cfg.min_size * area_ratio)),
             channel_axis=-1,
         )
+        if factor > 1:
+            labels = np.repeat(np.repeat(labels, factor, axis=0), factor, axis=1)
+            # Rows / columns left over by the integer division take their neighbours' labels.
+            labels = np.pad(
+                labels, ((0, full_h - labels.shape[0]), (0, full_w - labels.shape[1])), mode="edge"
+            )
         edges = depth_edges(frame.depth, cfg.depth_edge)
         labels = np.where(edges, -1, labels.astype(np.int64)) + 1
         # Connected components of equal label never cross an edge pixel (label 0 is background).
