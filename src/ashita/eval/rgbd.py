@@ -24,7 +24,7 @@ import os
 import tempfile
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -59,7 +59,7 @@ class RGBDConfig:
     drift: float = 0.0
     """Std of the odometry drift per frame written to poses.txt (metres); 0 = exact poses."""
     drift_seed: int = 0
-    segmenter: str = "gt"
+    segmenter: Literal["gt", "graph"] = "gt"
     """Frontend segmenter: gt (instance masks) or graph (weights-free)."""
     optimise: bool = False
     """Optimise poses and primitive positions (GTSAM). Off by default: without `drift` the poses
@@ -224,7 +224,7 @@ def _build(
     before = score_frontend(
         result.centers_before_optimisation, prims.extents, prim_objects, house.objects, visible
     )
-    stats = {
+    stats: dict[str, Any] = {
         k: result.stats[k]
         for k in ("frames", "observations", "primitives_merged", "seconds", "frames_per_second")
         if k in result.stats
