@@ -108,3 +108,35 @@ def test_landmarks_pick_the_instance(encoder, text, expected):
     )
     b = scene_hierarchy_update(prims, lamp_task("switch off the lamp on the desk"), encoder, off)
     assert a.groundings["t.s0.i0"].primitives == b.groundings["t.s0.i0"].primitives
+
+
+class _Stop(Exception):
+    pass
+
+
+@pytest.mark.parametrize(
+    "mode,in_analysis,expected",
+    [("grounding", False, True), ("task-analysis", False, False), ("task-analysis", True, True)],
+)
+def test_relations_read_given_steps_only_unless_asked(monkeypatch, mode, in_analysis, expected):
+    import ashita.pipeline as pipeline
+    from ashita.hierarchy.absence import AbsenceConfig
+    from ashita.pipeline import Mode, PipelineConfig, run_pipeline
+
+    seen = {}
+
+    def capture(prims, hierarchy, encoder, config, *args, **kwargs):
+        seen["relations"] = config.context.relations
+        raise _Stop
+
+    monkeypatch.setattr(pipeline, "scene_hierarchy_update", capture)
+    monkeypatch.setattr(pipeline, "complete_items", lambda h, llm: h)
+    context = ContextConfig(relations_in_analysis=in_analysis)
+    config = PipelineConfig(
+        scene=SceneUpdateConfig(grounding=GroundingStrategy.CONTEXT, context=context),
+        refinement=False,
+        absence=AbsenceConfig(enabled=False, calibrate=False),
+    )
+    with pytest.raises(_Stop):
+        run_pipeline(None, lamp_task("go to the lamp"), None, None, config, mode=Mode(mode))
+    assert seen["relations"] is expected

@@ -158,6 +158,11 @@ def _run_pipeline(
     refine_config = config.refine
     if mode is Mode.GROUNDING:
         refine_config = replace(refine_config, new_subtasks=False)
+    context = config.scene.context
+    if mode is Mode.TASK_ANALYSIS and context.relations and not context.relations_in_analysis:
+        # The LLM wrote these steps: their phrases describe the action, not which instance.
+        scene_config = replace(config.scene, context=replace(context, relations=False))
+        config = replace(config, scene=scene_config)
     assessing = config.absence.enabled or config.absence.calibrate
     if (config.refinement or assessing) and wordbank is None:
         wordbank = WordBank.build(encoder)
