@@ -127,11 +127,12 @@ def test_relations_read_given_steps_only_unless_asked(monkeypatch, mode, in_anal
 
     def capture(prims, hierarchy, encoder, config, *args, **kwargs):
         seen["relations"] = config.context.relations
+        seen["coreference"] = config.context.coreference
         raise _Stop
 
     monkeypatch.setattr(pipeline, "scene_hierarchy_update", capture)
     monkeypatch.setattr(pipeline, "complete_items", lambda h, llm: h)
-    context = ContextConfig(relations_in_analysis=in_analysis)
+    context = ContextConfig(text_in_analysis=in_analysis)
     config = PipelineConfig(
         scene=SceneUpdateConfig(grounding=GroundingStrategy.CONTEXT, context=context),
         refinement=False,
@@ -139,4 +140,4 @@ def test_relations_read_given_steps_only_unless_asked(monkeypatch, mode, in_anal
     )
     with pytest.raises(_Stop):
         run_pipeline(None, lamp_task("go to the lamp"), None, None, config, mode=Mode(mode))
-    assert seen["relations"] is expected
+    assert seen["relations"] is expected and seen["coreference"] is expected

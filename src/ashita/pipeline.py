@@ -158,11 +158,17 @@ def _run_pipeline(
     refine_config = config.refine
     if mode is Mode.GROUNDING:
         refine_config = replace(refine_config, new_subtasks=False)
-    context = config.scene.context
-    if mode is Mode.TASK_ANALYSIS and context.relations and not context.relations_in_analysis:
+    scene_config = config.scene
+    context = scene_config.context
+    if (
+        mode is Mode.TASK_ANALYSIS
+        and scene_config.grounding is GroundingStrategy.CONTEXT
+        and (context.relations or context.coreference)
+        and not context.text_in_analysis
+    ):
         # The LLM wrote these steps: their phrases describe the action, not which instance.
-        scene_config = replace(config.scene, context=replace(context, relations=False))
-        config = replace(config, scene=scene_config)
+        plain = replace(context, relations=False, coreference=False)
+        scene_config = replace(scene_config, context=plain)
     assessing = config.absence.enabled or config.absence.calibrate
     if (config.refinement or assessing) and wordbank is None:
         wordbank = WordBank.build(encoder)
@@ -176,7 +182,7 @@ def _run_pipeline(
 
     def ground(hierarchy: TaskHierarchy) -> tuple[SceneHierarchy, TaskHierarchy]:
         nonlocal assessment
-        scene = scene_hierarchy_update(prims, hierarchy, encoder, config.scene, priors, wordbank)
+        scene = scene_hierarchy_update(prims, hierarchy, encoder, scene_config, priors, wordbank)
         if not assessing:
             return scene, apply_groundings(hierarchy, scene.groundings)
         assert wordbank is not None  # built above whenever absence is assessed

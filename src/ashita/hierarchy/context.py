@@ -63,10 +63,10 @@ class ContextConfig:
     """Use the relations of a step's text to landmarks ("the lamp on the nightstand"), its
     superlatives ("the nearest bin") and left/right/behind frames (`hierarchy.references`,
     `hierarchy.predicates`); needs the scene's text encoder to find landmarks."""
-    relations_in_analysis: bool = False
-    """Also use relations in task-analysis mode, where the step texts are the LLM's own ("dry off
-    with a towel on the bath mat" describes the action, not which towel): off, relations read only
-    given steps (grounding mode); coreference applies in both modes."""
+    text_in_analysis: bool = False
+    """Also read relations and coreference from the steps in task-analysis mode, where the step
+    texts are the LLM's own ("dry off with a towel on the bath mat" describes the action, not which
+    towel). Off: task analysis grounds as before issue 13 (same-named items distinct)."""
     llm_parse: bool = False
     """Parse the step texts with the pipeline's LLM instead of the rules (`references.
     parse_with_llm`; falls back to the rules per step; the offline reasoner always uses the rules)."""
