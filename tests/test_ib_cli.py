@@ -78,9 +78,31 @@ def test_hib_plain_ib_with_prior_and_settings(tmp_path, capsys):
         "max_iters": 7,
         "tol": 0.0,
     }
-    assert main(["hib", str(write(tmp_path / "p.json", problem))]) == 0
+    path = str(write(tmp_path / "p.json", problem))
+    assert main(["hib", path, "--stop-rule", "strict"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["iterations"] == 7 and not result["converged"] and len(result["levels"]) == 1
+    assert result["config"]["stop_rule"] == "strict"
+
+
+def test_hib_sparse_output_holds_the_dense_entries_above_the_threshold(tmp_path, capsys):
+    rng = np.random.default_rng(3)
+    relevance = rng.dirichlet(np.full(4, 0.3), size=30)
+    problem = {"relevance": relevance.tolist(), "chain": [[[1, 0], [0, 1], [1, 0], [0, 1]]]}
+    path = str(write(tmp_path / "p.json", {**problem, "beta": 8}))
+    assert main(["hib", path]) == 0
+    dense = json.loads(capsys.readouterr().out)
+    assert main(["hib", path, "--sparse", "1e-6"]) == 0
+    compact = json.loads(capsys.readouterr().out)
+    for full, small in zip(dense["levels"], compact["levels"], strict=True):
+        matrix = np.array(full["p_s_given_prev"])
+        coo = small["p_s_given_prev"]
+        assert coo["format"] == "coo" and coo["shape"] == list(matrix.shape)
+        rebuilt = np.zeros(matrix.shape)
+        rebuilt[coo["rows"], coo["cols"]] = coo["values"]
+        np.testing.assert_array_equal(rebuilt, np.where(matrix > 1e-6, matrix, 0.0))
+        assert small["assignment"] == full["assignment"]
+    assert main(["hib", path, "--sparse", "2"]) != 0
 
 
 @pytest.mark.parametrize(

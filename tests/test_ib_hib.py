@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from functools import partial
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -9,7 +11,7 @@ from hypothesis import strategies as st
 from scipy.special import xlogy
 
 from ashita.errors import AshitaError
-from ashita.ib.hib import HIBConfig, KLDirection, solve_hib
+from ashita.ib.hib import HIBConfig, KLDirection, StopRule, solve_hib
 from ashita.ib.measures import safe_log
 
 # The tutorial's tables with rows = conditioning variable (the paper prints the transposes).
@@ -25,6 +27,10 @@ O_GIVEN_X = np.array(
 U_GIVEN_O = np.array([[0.8, 0.1, 0.1], [0.2, 0.7, 0.1], [0.1, 0.1, 0.8], [0.1, 0.1, 0.8]])
 T_GIVEN_U = np.array([[0.9, 0.1], [0.1, 0.9], [0.2, 0.8]])
 ITEMS, SUBTASKS, TASKS = "pqrs", "ABC", ("Gamma", "Omega")
+
+# The exact solver (strict |dC| < tol rule, float64, copies merged only up to rounding): the tests
+# below check it against the paper's tables, limits and a direct implementation.
+Strict = partial(HIBConfig, stop_rule=StopRule.STRICT)
 
 
 def random_problem(seed: int, n_levels: int = 3) -> tuple[np.ndarray, list[np.ndarray]]:
@@ -66,7 +72,7 @@ def assert_same_solution(a, b, atol: float = 1e-8) -> None:
 
 def test_tutorial_first_update_of_the_item_level():
     result = solve_hib(
-        O_GIVEN_X, [U_GIVEN_O, T_GIVEN_U], config=HIBConfig(beta=100, min_iters=1, max_iters=1)
+        O_GIVEN_X, [U_GIVEN_O, T_GIVEN_U], config=Strict(beta=100, min_iters=1, max_iters=1)
     )
     items = result.levels[0]
     # Table P_1(S_O|X) of the paper (printed there with columns = primitives), to one decimal.
@@ -90,7 +96,7 @@ def test_tutorial_first_update_of_the_item_level():
 
 
 def test_tutorial_final_hierarchy():
-    result = solve_hib(O_GIVEN_X, [U_GIVEN_O, T_GIVEN_U], config=HIBConfig(beta=100))
+    result = solve_hib(O_GIVEN_X, [U_GIVEN_O, T_GIVEN_U], config=Strict(beta=100))
     assert result.converged and result.monotone
     item_level, subtask_level, task_level = result.levels
     item_of = item_level.assignment
@@ -120,21 +126,21 @@ def test_identical_inputs_end_in_one_shared_distribution():
         result = solve_hib(
             relevance,
             [np.array([[1.0, 0], [0.5, 0.5], [0, 1]])],
-            config=HIBConfig(beta=20, merge_copies=merge),
+            config=Strict(beta=20, merge_copies=merge),
         )
         for level in result.levels[:1]:
             np.testing.assert_allclose(level.p_s_given_prev[0], level.p_s_given_prev[1], atol=1e-14)
             assert level.assignment[0] == level.assignment[1]
     # With merging, the two Kronecker clusters of x1 and x2 are copies and become one.
     assert result.levels[0].group[0] != result.levels[0].group[1]
-    merged = solve_hib(relevance, config=HIBConfig(beta=20))
+    merged = solve_hib(relevance, config=Strict(beta=20))
     assert merged.levels[0].group[0] == merged.levels[0].group[1]
 
 
 @pytest.mark.parametrize("beta", [0.0, 1e-3])
 def test_small_beta_collapses_everything_into_one_effective_cluster(beta):
     relevance, chain = random_problem(3)
-    result = solve_hib(relevance, chain, config=HIBConfig(beta=beta))
+    result = solve_hib(relevance, chain, config=Strict(beta=beta))
     for k, level in enumerate(result.levels):
         marginal = result.p_x @ result.relevance[k]
         used = np.unique(level.assignment)
@@ -145,7 +151,7 @@ def test_small_beta_collapses_everything_into_one_effective_cluster(beta):
 
 def test_large_beta_keeps_different_inputs_apart():
     relevance = np.array([[0.8, 0.1, 0.1], [0.1, 0.8, 0.1], [0.1, 0.1, 0.8], [0.45, 0.45, 0.1]])
-    result = solve_hib(relevance, config=HIBConfig(beta=200))
+    result = solve_hib(relevance, config=Strict(beta=200))
     assert len(set(result.levels[0].assignment)) == 4
     np.testing.assert_allclose(
         result.levels[0].p_t_given_s[result.levels[0].assignment], relevance, atol=1e-6
@@ -158,7 +164,7 @@ def test_dead_clusters_stay_dead():
     p_x = np.full(relevance.shape[0], 1.0 / (relevance.shape[0] - 1))
     p_x[1] = 0.0
     results = [
-        solve_hib(relevance, chain, p_x, HIBConfig(beta=5, merge_copies=m)) for m in (True, False)
+        solve_hib(relevance, chain, p_x, Strict(beta=5, merge_copies=m)) for m in (True, False)
     ]
     for result in results:
         for level in result.levels:
@@ -182,7 +188,7 @@ def test_random_problems_give_distributions(seed, n_levels, direction, beta):
     relevance, chain = random_problem(seed, n_levels)
     n = relevance.shape[0]
     result = solve_hib(
-        relevance, chain, config=HIBConfig(beta=beta, kl_direction=direction, max_iters=200)
+        relevance, chain, config=Strict(beta=beta, kl_direction=direction, max_iters=200)
     )
     assert len(result.levels) == n_levels and result.iterations == len(result.objective)
     assert np.all(np.isfinite(result.objective))
@@ -200,7 +206,7 @@ def test_random_problems_give_distributions(seed, n_levels, direction, beta):
 def test_textbook_plain_ib_objective_never_increases(seed, beta):
     relevance, _ = random_problem(seed, 1)
     result = solve_hib(
-        relevance, config=HIBConfig(beta=beta, kl_direction=KLDirection.TEXTBOOK, max_iters=300)
+        relevance, config=Strict(beta=beta, kl_direction=KLDirection.TEXTBOOK, max_iters=300)
     )
     assert np.diff(result.objective).max(initial=0.0) <= 1e-9
     assert result.monotone
@@ -217,11 +223,11 @@ def test_paper_direction_objective_can_increase():
     n, width = int(rng.integers(3, 12)), int(rng.integers(2, 6))
     beta = float(rng.uniform(0.5, 30))
     relevance = rng.dirichlet(np.ones(width) * rng.uniform(0.2, 2), size=n)
-    paper = solve_hib(relevance, config=HIBConfig(beta=beta, max_iters=300))
+    paper = solve_hib(relevance, config=Strict(beta=beta, max_iters=300))
     assert not paper.monotone and np.diff(paper.objective).max() > 1e-5
     assert paper.converged
     textbook = solve_hib(
-        relevance, config=HIBConfig(beta=beta, kl_direction=KLDirection.TEXTBOOK, max_iters=300)
+        relevance, config=Strict(beta=beta, kl_direction=KLDirection.TEXTBOOK, max_iters=300)
     )
     assert textbook.monotone
 
@@ -268,7 +274,7 @@ def test_one_level_agrees_with_direct_plain_ib(direction, seed):
         result = solve_hib(
             relevance,
             p_x=p_x,
-            config=HIBConfig(beta=beta, kl_direction=direction, merge_copies=merge),
+            config=Strict(beta=beta, kl_direction=direction, merge_copies=merge),
         )
         np.testing.assert_allclose(result.objective, trace, atol=1e-10, rtol=0)
         np.testing.assert_allclose(result.levels[0].p_s_given_prev, maps, atol=1e-8, rtol=0)
@@ -281,10 +287,10 @@ def test_one_level_agrees_with_direct_plain_ib(direction, seed):
 @pytest.mark.parametrize("seed", [0, 4, 11, 12, 21, 29])
 def test_merging_copies_does_not_change_random_results(seed, direction):
     relevance, chain = random_problem(seed)
-    config = HIBConfig(beta=15, kl_direction=direction)
+    config = Strict(beta=15, kl_direction=direction)
     merged = solve_hib(relevance, chain, config=config)
     plain = solve_hib(
-        relevance, chain, config=HIBConfig(beta=15, kl_direction=direction, merge_copies=False)
+        relevance, chain, config=Strict(beta=15, kl_direction=direction, merge_copies=False)
     )
     assert_same_solution(merged, plain)
 
@@ -300,8 +306,8 @@ def test_exact_copies_agree_up_to_their_split(seed):
     relevance, chain = random_problem(seed)
     relevance = np.vstack([relevance, relevance[:2]])
     n = relevance.shape[0]
-    merged = solve_hib(relevance, chain, config=HIBConfig(beta=15))
-    plain = solve_hib(relevance, chain, config=HIBConfig(beta=15, merge_copies=False))
+    merged = solve_hib(relevance, chain, config=Strict(beta=15))
+    plain = solve_hib(relevance, chain, config=Strict(beta=15, merge_copies=False))
     assert merged.iterations == plain.iterations
     level_m = merged.levels[0]
     np.testing.assert_array_equal(level_m.p_s_given_prev[0], level_m.p_s_given_prev[n - 2])
@@ -317,8 +323,8 @@ def test_exact_copies_agree_up_to_their_split(seed):
 
 def test_merging_copies_does_not_change_realistic_results():
     relevance, chain = realistic_problem()
-    merged = solve_hib(relevance, chain, config=HIBConfig(beta=10))
-    plain = solve_hib(relevance, chain, config=HIBConfig(beta=10, merge_copies=False))
+    merged = solve_hib(relevance, chain, config=Strict(beta=10))
+    plain = solve_hib(relevance, chain, config=Strict(beta=10, merge_copies=False))
     assert merged.levels[0].n_active < relevance.shape[0]  # merging did happen
     assert_same_solution(merged, plain)
     assert np.abs(merged.objective - plain.objective).max() < 1e-10
@@ -356,10 +362,69 @@ def test_bad_config_is_rejected():
 def test_literal_stop_rule_halts_at_the_first_rise():
     rng = np.random.default_rng(3)
     relevance = rng.dirichlet(np.full(4, 0.5), size=12)
-    stationary = solve_hib(relevance, (), config=HIBConfig(beta=15.0))
-    literal = solve_hib(relevance, (), config=HIBConfig(beta=15.0, stop_when_not_decreasing=True))
+    stationary = solve_hib(relevance, (), config=Strict(beta=15.0))
+    literal = solve_hib(relevance, (), config=Strict(beta=15.0, stop_when_not_decreasing=True))
     # On this problem the paper-direction objective rises, so the literal rule stops at min_iters
     # while |change| < tol needs 164 iterations.
     assert not stationary.monotone
     assert literal.iterations == 10 < stationary.iterations == 164
     assert np.diff(literal.objective)[-1] > -1e-8  # it stopped because the objective did not fall
+
+
+# --- the settled stopping rule (default) ------------------------------------------------------
+
+
+def composed_labels(result) -> np.ndarray:
+    """(levels, N): each primitive's cluster at every level through the hard assignments."""
+    path, out = np.arange(result.levels[0].member_group.shape[0]), []
+    for level in result.levels:
+        path = level.assignment[path]
+        out.append(path)
+    return np.array(out)
+
+
+def partition_agreement(a: np.ndarray, b: np.ndarray) -> float:
+    """Fraction of points whose cluster in `a`, mapped to the `b` cluster holding most of its
+    points, is their cluster in `b`, at every level."""
+    ok = np.ones(a.shape[1], dtype=bool)
+    for la, lb in zip(a, b, strict=True):
+        for cluster in np.unique(la):
+            members = la == cluster
+            ok[members] &= lb[members] == np.bincount(lb[members]).argmax()
+    return float(ok.mean())
+
+
+def test_settled_rule_stops_early_with_nearly_the_strict_partitions():
+    # Small noisy problems drift slowly (the strict rule often runs to max_iters on them); on the
+    # benchmark's problems (benchmarks/hib_scaling.py) the partitions agree on all points.
+    agreements = []
+    for seed in range(4):
+        relevance, chain = realistic_problem(n=100, seed=seed)
+        strict = solve_hib(relevance, chain, config=Strict(beta=10))
+        for config in (HIBConfig(beta=10), HIBConfig(beta=10, float32=False, merge_tol=1e-12)):
+            settled = solve_hib(relevance, chain, config=config)
+            assert settled.converged and settled.iterations < strict.iterations
+            assert abs(settled.objective[-1] - settled.objective[-2]) < config.settle_tol
+            agreements.append(
+                partition_agreement(composed_labels(settled), composed_labels(strict))
+            )
+    assert min(agreements) >= 0.95 and np.mean(agreements) >= 0.98
+
+
+def test_settled_defaults_follow_the_rule():
+    assert HIBConfig().effective_float32 and HIBConfig().effective_merge_tol == 1e-4
+    assert not Strict().effective_float32 and Strict().effective_merge_tol == 1e-12
+
+
+def test_assignment_from_the_active_form_is_the_dense_argmax():
+    relevance, chain = realistic_problem(n=90, seed=4)
+    for config in (HIBConfig(beta=10), Strict(beta=10), Strict(beta=10, max_iters=12)):
+        for level in solve_hib(relevance, chain, config=config).levels:
+            np.testing.assert_array_equal(level.assignment, np.argmax(level.p_s_given_prev, axis=1))
+
+
+def test_settle_settings_are_checked():
+    with pytest.raises(AshitaError):
+        HIBConfig(settle_iters=0)
+    with pytest.raises(AshitaError):
+        HIBConfig(settle_tol=-1.0)

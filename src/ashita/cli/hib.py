@@ -13,11 +13,13 @@ import numpy as np
 from ashita.data.io import atomic_write_json, read_json, require
 from ashita.data.schema import check_document
 from ashita.errors import AshitaError, FormatError
-from ashita.ib.hib import HIBConfig, KLDirection, solve_hib, validate_problem
+from ashita.ib.hib import HIBConfig, KLDirection, StopRule, solve_hib, validate_problem
 
 # Keys a problem file may hold; "description" and "labels" are free-form notes, never read.
 PROBLEM_KEYS = {"p_x", "relevance", "chain", "beta", "min_iters", "max_iters", "tol"}
 NOTE_KEYS = {"description", "labels"}
+#: Entries of p(s_k|s_{k-1}) at or below this are left out by --sparse (default threshold).
+SPARSE_THRESHOLD = 1e-9
 #: Most matrix entries (relevance and chain together) a problem may have.
 MAX_CELLS = 50_000_000
 
@@ -53,6 +55,24 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         action="store_true",
         help="do not merge copy clusters (slower; same results, for checking)",
     )
+    parser.add_argument(
+        "--stop-rule",
+        choices=[r.value for r in StopRule],
+        default=defaults.stop_rule.value,
+        help="'settled' (default): stop when no level's assignments changed for 5 iterations and "
+        "the objective changed by < 1e-4; 'strict': stop when it changes by < tol (1e-8), float64",
+    )
+    parser.add_argument(
+        "--sparse",
+        nargs="?",
+        type=float,
+        const=SPARSE_THRESHOLD,
+        default=None,
+        metavar="THRESHOLD",
+        help="write each level's p_s_given_prev as COO triplets of the entries > THRESHOLD "
+        f"(default {SPARSE_THRESHOLD:g}; a row then omits at most THRESHOLD x its number of "
+        "clusters of mass), instead of a dense N x N matrix",
+    )
     return parser
 
 
@@ -80,7 +100,11 @@ def _number(problem: dict, key: str, path: Path, integer: bool = False) -> float
 
 
 def load_problem(
-    path: Path, beta: float | None = None, kl: KLDirection = KLDirection.PAPER, merge: bool = True
+    path: Path,
+    beta: float | None = None,
+    kl: KLDirection = KLDirection.PAPER,
+    merge: bool = True,
+    stop_rule: StopRule = StopRule.SETTLED,
 ) -> tuple[np.ndarray, list[np.ndarray], np.ndarray | None, HIBConfig]:
     """Read and validate a problem file: relevance, chain, p_x (or None) and the solver config."""
     problem = read_json(path)
@@ -99,7 +123,7 @@ def load_problem(
             p_x = np.asarray(problem["p_x"], dtype=np.float64)
         except (TypeError, ValueError):
             raise FormatError(f"{path}: 'p_x' is not a list of numbers") from None
-    settings: dict[str, Any] = {"kl_direction": kl, "merge_copies": merge}
+    settings: dict[str, Any] = {"kl_direction": kl, "merge_copies": merge, "stop_rule": stop_rule}
     settings["beta"] = float(beta if beta is not None else _number(problem, "beta", path))
     for key in ("min_iters", "max_iters"):
         if key in problem:
@@ -123,10 +147,16 @@ def load_problem(
 def run(args: argparse.Namespace) -> int:
     if args.beta is not None and not (math.isfinite(args.beta) and args.beta >= 0):
         raise FormatError(f"--beta {args.beta}: must be a finite non-negative number")
+    if args.sparse is not None and not (math.isfinite(args.sparse) and 0 <= args.sparse < 1):
+        raise FormatError(f"--sparse {args.sparse}: the threshold must be in [0, 1)")
     relevance, chain, p_x, config = load_problem(
-        args.problem, args.beta, KLDirection(args.kl), merge=not args.no_merge
+        args.problem,
+        args.beta,
+        KLDirection(args.kl),
+        merge=not args.no_merge,
+        stop_rule=StopRule(args.stop_rule),
     )
-    result = solve_hib(relevance, chain, p_x=p_x, config=config).to_json()
+    result = solve_hib(relevance, chain, p_x=p_x, config=config).to_json(args.sparse)
     if args.out is None:
         print(json.dumps(result, allow_nan=False))
     else:

@@ -37,11 +37,25 @@ from dataclasses import dataclass, field
 from enum import Enum
 
 import numpy as np
+from scipy import sparse
 from scipy.special import xlogy
 
 from ashita import checks
 from ashita.errors import AshitaError, ConfigError
 from ashita.ib.measures import LOG_FLOOR, safe_log
+
+
+class StopRule(str, Enum):
+    """When the solver stops."""
+
+    SETTLED = "settled"
+    """The assignments of every level (each primitive's most likely cluster at every level) have
+    not changed for `settle_iters` iterations and the objective changed by less than `settle_tol`
+    in the last iteration (default): the partitions are stationary, the tail of the trace only
+    polishes probabilities nobody reads as a partition."""
+    STRICT = "strict"
+    """|C_tau - C_tau+1| < `tol` (1e-8): the maps themselves are stationary. Hundreds of
+    iterations more on the benchmark problems, with (almost) the same assignments."""
 
 
 class KLDirection(str, Enum):
@@ -70,17 +84,46 @@ class HIBConfig:
     max_iters: int = 1000
     """Iterations after which the solver stops unconverged."""
     tol: float = 1e-8
-    """Converged when the objective changes by less than this between iterations."""
+    """Strict rule: converged when the objective changes by less than this between iterations."""
+    stop_rule: StopRule = StopRule.SETTLED
+    """Settled assignments (default) or the strict |change| < tol rule."""
+    settle_iters: int = 5
+    """Settled rule: iterations without any change of assignments at any level."""
+    settle_tol: float = 1e-4
+    """Settled rule: largest |change| of the objective (nats) in the last iteration."""
     kl_direction: KLDirection = KLDirection.PAPER
     """Direction of the divergence in the update."""
     merge_copies: bool = True
     """Merge clusters that are copies of each other (a speed-up; results do not change)."""
-    merge_tol: float = 1e-12
-    """Largest absolute difference between two clusters' distributions for them to be copies."""
+    merge_tol: float | None = None
+    """Largest absolute difference between two clusters' distributions (p(t_k|s_k) and the map to
+    the level above) for them to be merged as copies. None: 1e-4 under the settled rule (near-copies
+    have near-identical updates and end up as copies; merging them early is most of the speed-up,
+    checked against the strict solution in `benchmarks/hib_scaling.py`), 1e-12 (copies up to
+    rounding: results do not change) under the strict rule."""
+    float32: bool | None = None
+    """Compute the update's logits and their exp() in float32 (maps, masses and conditionals stay
+    float64). Entries below exp(-80) of their row's largest are then exactly 0 (in float64 they
+    would be < 2e-35 of it). None: on under the settled rule, off under the strict one; the
+    benchmark reports the fraction of points assigned as in the strict float64 solution."""
     stop_when_not_decreasing: bool = False
     """Stop at the first iteration (after min_iters) whose objective did not fall by tol: the
     paper's rule C_tau - C_tau+1 < tol read literally. With the paper's KL direction the objective
     can rise, so this stops early, before the maps are stationary; off by default (|change| < tol)."""
+
+    @property
+    def effective_merge_tol(self) -> float:
+        """`merge_tol`, or its default for the stop rule."""
+        if self.merge_tol is not None:
+            return float(self.merge_tol)
+        return 1e-4 if self.stop_rule is StopRule.SETTLED else 1e-12
+
+    @property
+    def effective_float32(self) -> bool:
+        """`float32`, or its default for the stop rule."""
+        if self.float32 is not None:
+            return bool(self.float32)
+        return self.stop_rule is StopRule.SETTLED
 
     def __post_init__(self) -> None:
         # beta multiplies divergences inside exp(); past MAX_BETA the update is a hard assignment
@@ -93,7 +136,12 @@ class HIBConfig:
                 f"need 1 <= min_iters <= max_iters, got {self.min_iters}, {self.max_iters}"
             )
         checks.finite("tol", self.tol, 0.0)
-        checks.finite("merge_tol", self.merge_tol, 0.0)
+        if self.merge_tol is not None:
+            checks.finite("merge_tol", self.merge_tol, 0.0)
+        checks.finite("settle_tol", self.settle_tol, 0.0)
+        checks.integer("settle_iters", self.settle_iters, 1, MAX_ITERS)
+        if not isinstance(self.stop_rule, StopRule):
+            raise ConfigError(f"stop_rule must be a StopRule, got {self.stop_rule!r}")
 
 
 @dataclass(frozen=True)
@@ -150,10 +198,50 @@ class HIBLevel:
         out[alive] = self.active_p_t_given_s[self.group[alive]]
         return out
 
+    def _member_rows(self) -> tuple[np.ndarray, np.ndarray]:
+        """Active rows plus the prior (for zero-mass members), and each original member's row."""
+        rows = np.vstack([self.active_p_s_given_prev, self.active_p_s[None, :]])
+        member_rows = np.where(self.member_group >= 0, self.member_group, rows.shape[0] - 1)
+        return rows, member_rows
+
     @property
     def assignment(self) -> np.ndarray:
-        """argmax_c p(c|member) for every original member (ties: lowest original index)."""
-        return np.argmax(self.p_s_given_prev, axis=1)
+        """argmax_c p(c|member) for every original member (ties: lowest original index).
+
+        Computed on the active form: within an active cluster the original with the largest share
+        (lowest index on ties) is the only candidate, so the dense map is never formed.
+        """
+        alive = np.flatnonzero(self.group >= 0)
+        n_active = self.n_active
+        top_share = np.zeros(n_active)
+        np.maximum.at(top_share, self.group[alive], self.share[alive])
+        is_top = self.share[alive] == top_share[self.group[alive]]
+        top_orig = np.full(n_active, self.n_clusters, dtype=np.int64)
+        np.minimum.at(top_orig, self.group[alive][is_top], alive[is_top])
+        rows, member_rows = self._member_rows()
+        scores = rows * top_share[None, :]
+        best = scores.max(axis=1, keepdims=True)
+        candidates = np.where(scores == best, top_orig[None, :], self.n_clusters)
+        return candidates.min(axis=1)[member_rows]
+
+    def sparse_p_s_given_prev(self, threshold: float) -> sparse.csr_matrix:
+        """p(s_k|s_{k-1}) as in `p_s_given_prev`, without the entries <= threshold (CSR)."""
+        rows, member_rows = self._member_rows()
+        alive = np.flatnonzero(self.group >= 0)
+        active = sparse.csr_matrix(np.where(rows > threshold, rows, 0.0))
+        expand = sparse.csr_matrix(
+            (self.share[alive], (self.group[alive], alive)),
+            shape=(self.n_active, self.n_clusters),
+        )
+        pick = sparse.csr_matrix(
+            (np.ones(member_rows.shape[0]), (np.arange(member_rows.shape[0]), member_rows)),
+            shape=(member_rows.shape[0], rows.shape[0]),
+        )
+        out = (pick @ (active @ expand)).tocsr()
+        out.data[out.data <= threshold] = 0.0
+        out.eliminate_zeros()
+        out.sort_indices()
+        return out
 
     @property
     def active_assignment(self) -> np.ndarray:
@@ -179,11 +267,28 @@ class HIBResult:
     relevance: tuple[np.ndarray, ...]  # p(t_k|x) for k = 1..n, each (N, T_k)
     config: HIBConfig = field(default_factory=HIBConfig)
 
-    def to_json(self) -> dict:
+    def to_json(self, sparse_threshold: float | None = None) -> dict:
         """The `ashita hib` output contract (docs/formats.md): dense, all clusters as columns.
 
-        Extra keys beyond the contract: "monotone" and the resolved "config".
+        Extra keys beyond the contract: "monotone" and the resolved "config". With `sparse_threshold`,
+        each level's "p_s_given_prev" is {"format": "coo", "shape", "threshold", "rows", "cols",
+        "values"}: only entries > threshold, so a row's omitted mass is at most threshold times
+        the number of clusters (and the file grows with the non-negligible entries, not N^2).
         """
+
+        def maps(level: HIBLevel) -> object:
+            if sparse_threshold is None:
+                return level.p_s_given_prev.tolist()
+            coo = level.sparse_p_s_given_prev(sparse_threshold).tocoo()
+            return {
+                "format": "coo",
+                "shape": [int(v) for v in coo.shape],
+                "threshold": float(sparse_threshold),
+                "rows": coo.row.tolist(),
+                "cols": coo.col.tolist(),
+                "values": coo.data.tolist(),
+            }
+
         return {
             "converged": bool(self.converged),
             "monotone": bool(self.monotone),
@@ -196,11 +301,15 @@ class HIBResult:
                 "tol": float(self.config.tol),
                 "kl_direction": self.config.kl_direction.value,
                 "merge_copies": bool(self.config.merge_copies),
-                "merge_tol": float(self.config.merge_tol),
+                "merge_tol": self.config.effective_merge_tol,
+                "float32": self.config.effective_float32,
+                "stop_rule": self.config.stop_rule.value,
+                "settle_iters": int(self.config.settle_iters),
+                "settle_tol": float(self.config.settle_tol),
             },
             "levels": [
                 {
-                    "p_s_given_prev": level.p_s_given_prev.tolist(),
+                    "p_s_given_prev": maps(level),
                     "p_s": level.p_s.tolist(),
                     "p_t_given_s": level.p_t_given_s.tolist(),
                     "assignment": level.assignment.tolist(),
@@ -259,6 +368,13 @@ _BLOCK_ELEMS = 1 << 19
 # Clusters whose mass falls below this die (exact zero): far below anything that matters, far
 # enough above the subnormal range (1e-308) that the conditionals of live clusters keep full precision.
 MASS_FLOOR = 1e-280
+# Logits (after subtracting the row maximum) are clipped here before exp(): exp(-700) ~ 1e-304 is
+# still a normal number, so exp stays on its fast path, and a cluster fed only such entries has mass
+# below MASS_FLOOR and dies exactly as it would have with the underflowed zeros.
+LOGIT_FLOOR = -700.0
+# The same in float32 (whose smallest normal number is 1.2e-38), and exp() of it.
+_LOGIT_FLOOR_32 = np.float32(-80.0)
+_EXP_FLOOR_32 = np.exp(_LOGIT_FLOOR_32)
 # Largest rise of the objective between iterations still counted as rounding (`HIBResult.monotone`).
 MONOTONE_SLACK = 1e-12
 
@@ -277,8 +393,10 @@ class _State:
         p_x: np.ndarray,
         beta: float,
         direction: KLDirection,
+        dtype: type = np.float64,
     ):
         self.n = len(relevance)
+        self.dtype = np.dtype(dtype)
         self.beta = beta
         self.paper = direction is KLDirection.PAPER
         self.links = [np.zeros((0, 0))] + list(links)  # links[j] = p(t_{j+1} | t_j), j = 1..n-1
@@ -295,8 +413,9 @@ class _State:
         # The primitives' side of the level-1 update never changes: built once.
         self.members0 = np.concatenate(
             [beta * (safe_log(members) if self.paper else members), np.ones((n_x, 1))], axis=1
-        )
-        self.maps: list[np.ndarray] = [np.zeros((0, 0))] + [np.eye(n_x) for _ in range(self.n)]
+        ).astype(self.dtype)
+        # None: the identity of the Kronecker start, never formed (N x N) until needed.
+        self.maps: list[np.ndarray | None] = [np.zeros((0, 0))] + [None] * self.n
         self.group = [np.arange(n_x) for _ in range(self.n + 1)]
         self.share = [np.ones(n_x) for _ in range(self.n + 1)]
         self.mass: list[np.ndarray] = [p_x] * (self.n + 1)
@@ -304,19 +423,36 @@ class _State:
         self.joint: list[np.ndarray] = [self.joint0] * (self.n + 1)  # joint[k] = p(s_k, t_k)
         self.q: list[np.ndarray] = [relevance[0]] + [np.zeros((0, 0))] * self.n  # p(t_k | s_k)
         self.row_plogp: list[np.ndarray] = [np.zeros(n_x) for _ in range(self.n + 1)]
+        # best[k]: most likely active cluster of level k for each active member (from `update`).
+        self.best: list[np.ndarray] = [np.arange(n_x) for _ in range(self.n + 1)]
         self.refresh(1)
 
     def refresh(self, start: int) -> None:
-        """Recompute masses, joints and conditionals of levels >= start from the maps."""
+        """Recompute masses, joints and conditionals of levels >= start from the maps.
+
+        Mass and joint come out of one product: the column of ones appended to p(s_{k-1}, t_k)
+        sums the map's rows weighted by p(s_{k-1}), i.e. p(s_k).
+        """
         for j in range(start, self.n + 1):
-            self.mass[j] = self.mass[j - 1] @ self.maps[j]
-            dying = (self.mass[j] > 0) & (self.mass[j] < MASS_FLOOR)
-            if dying.any():
-                self.bury(j, dying)
             below = self.joint0 if j == 1 else self.joint[j - 1] @ self.links[j - 1]
+            below = np.concatenate([below, self.mass[j - 1][:, None]], axis=1)
             # (below^T @ map)^T: BLAS is faster on this orientation than on map^T @ below.
-            self.joint[j] = (np.ascontiguousarray(below.T) @ self.maps[j]).T
+            below_t = np.ascontiguousarray(below.T)
+            both = below_t.copy() if self.maps[j] is None else below_t @ self.maps[j]
+            dying = (both[-1] > 0) & (both[-1] < MASS_FLOOR)
+            if dying.any():
+                self.mass[j] = both[-1]
+                self.bury(j, dying)
+                both = below_t @ self.maps[j]
+            self.mass[j] = both[-1]
+            self.joint[j] = both[:-1].T
             self.q[j] = self.joint[j] / np.maximum(self.mass[j], LOG_FLOOR)[:, None]
+
+    def dense_map(self, j: int) -> np.ndarray:
+        """maps[j], formed if it is still the identity."""
+        if self.maps[j] is None:
+            self.maps[j] = np.eye(self.mass[j - 1].shape[0])
+        return self.maps[j]
 
     def bury(self, j: int, dying: np.ndarray) -> None:
         """Set clusters of level j whose mass fell below MASS_FLOOR to exactly zero mass.
@@ -324,7 +460,7 @@ class _State:
         Their conditionals would be ratios of subnormal numbers, so their p(t|s) (and the maps of
         members that feed them) would depend on rounding noise; dead clusters stay dead.
         """
-        probs = self.maps[j]
+        probs = self.dense_map(j)
         probs[:, dying] = 0.0
         sums = probs.sum(axis=1)
         alive_prior = np.where(dying, 0.0, self.mass[j])
@@ -353,7 +489,9 @@ class _State:
                 features, offset = own, neg_entropy
             else:
                 assert offset is not None
-                lifted = self.maps[i + 1] @ np.concatenate([features, offset[:, None]], axis=1)
+                stacked = np.concatenate([features, offset[:, None]], axis=1)
+                up = self.maps[i + 1]
+                lifted = stacked if up is None else up @ stacked
                 features = np.concatenate([own, lifted[:, :-1]], axis=1)
                 offset = neg_entropy + lifted[:, -1]
         assert features is not None and offset is not None
@@ -366,6 +504,7 @@ class _State:
         so the distance, offsets and prior come out of one matrix product; the softmax runs over
         row blocks that stay in cache. Terms constant per member cancel in the normalisation.
         """
+        self.maps[k] = None  # not read below; frees its memory before the new map is allocated
         features, offset = self.cluster_features(k)
         mass = self.mass[k]
         with np.errstate(divide="ignore"):
@@ -379,23 +518,44 @@ class _State:
             side = safe_log(below) if self.paper else below
             members = np.concatenate([self.beta * side, np.ones((side.shape[0], 1))], axis=1)
         n_members, n_clusters = members.shape[0], clusters_t.shape[1]
+        members = members.astype(self.dtype, copy=False)
+        clusters_t = clusters_t.astype(self.dtype, copy=False)
+        single = self.dtype == np.float32
+        floor = _LOGIT_FLOOR_32 if single else LOGIT_FLOOR
         probs = np.empty((n_members, n_clusters))
         plogp = np.empty(n_members)
+        best = np.empty(n_members, dtype=np.int64)
         step = max(8, _BLOCK_ELEMS // max(n_clusters, 1))
-        buffer = np.empty((min(step, n_members), n_clusters))
+        buffer = np.empty((min(step, n_members), n_clusters), dtype=self.dtype)
+        scratch = np.empty_like(buffer) if single else None
         for start in range(0, n_members, step):
             stop = min(start + step, n_members)
             logits = buffer[: stop - start]
             np.matmul(members[start:stop], clusters_t, out=logits)
-            logits -= logits.max(axis=1, keepdims=True)
+            top = np.argmax(logits, axis=1)
+            best[start:stop] = top
+            logits -= logits[np.arange(stop - start), top][:, None]
+            # exp() of a logit below the floor would be subnormal or 0 (and 8-75x slower):
+            # clipped, it is ~1e-304, which no sum, mass or entropy can tell from 0.
+            np.maximum(logits, floor, out=logits)
             block = probs[start:stop]
-            np.exp(logits, out=block)
+            if single:
+                # exp in float32, then minus exp(floor) into the float64 block: clipped entries
+                # become exact zeros (so clusters fed only by them die), the others move by 2e-35.
+                ex = scratch[: stop - start]
+                np.exp(logits, out=ex)
+                np.subtract(ex, _EXP_FLOOR_32, out=block)
+                plogp_num = np.einsum("ij,ij->i", ex, logits, dtype=np.float64)
+            else:
+                np.exp(logits, out=block)
+                plogp_num = np.einsum("ij,ij->i", block, logits)
             norm = block.sum(axis=1)
             # sum_c p log p = sum_c e^l l / Z - log Z, with e^l = Z p.
-            plogp[start:stop] = np.einsum("ij,ij->i", block, logits) / norm - np.log(norm)
+            plogp[start:stop] = plogp_num / norm - np.log(norm)
             block *= (1.0 / norm)[:, None]
         self.maps[k] = probs
         self.row_plogp[k] = plogp
+        self.best[k] = best
         self.refresh(k)
 
     def objective(self) -> float:
@@ -410,8 +570,28 @@ class _State:
             total -= self.beta * float(np.sum(xlogy(joint_t, np.where(joint_t > 0, ratio_t, 1.0))))
         return total
 
+    def labels(self) -> np.ndarray:
+        """(n, N) int: each primitive's most likely cluster at every level, as an original index.
+
+        Level k's label of primitive x is the first original of the active cluster that the
+        primitive's level-(k-1) cluster is most likely mapped to (hard assignments composed up the
+        levels), so labels do not depend on how active clusters are numbered.
+        """
+        out = np.empty((self.n, self.best[1].shape[0]), dtype=np.int64)
+        path = np.arange(self.best[1].shape[0])
+        for k in range(1, self.n + 1):
+            group = self.group[k]
+            alive = np.flatnonzero(group >= 0)
+            first = np.full(self.mass[k].shape[0], group.shape[0], dtype=np.int64)
+            np.minimum.at(first, group[alive], alive)
+            path = self.best[k][path]
+            out[k - 1] = first[path]
+        return out
+
     def compact(self, k: int, tol: float) -> None:
-        """Drop dead clusters of level k and merge copies (see module docstring)."""
+        """Drop dead clusters of level k and merge copies (see module docstring).
+
+        Runs only right before `update(k)`: maps[k] is left without valid columns."""
         self.group[k], self.share[k], emptied = _prune_originals(
             self.group[k], self.share[k], self.mass[k]
         )
@@ -421,11 +601,19 @@ class _State:
             self.q[k][emptied] = 0.0
         mass = self.mass[k]
         alive = mass > 0
+        up = self.maps[k + 1] if k < self.n else None
+        # Under the identity map above (the start) no two clusters are copies.
         groups = np.where(
-            alive, _copy_groups(self.q[k], self.maps[k + 1] if k < self.n else None, tol), -1
+            alive,
+            np.arange(mass.shape[0])
+            if k < self.n and up is None
+            else _copy_groups(self.q[k], up, tol),
+            -1,
         )
         if alive.all() and np.unique(groups).shape[0] == groups.shape[0]:
             return
+        if k < self.n:
+            self.dense_map(k + 1)  # formed while mass[k] still has its old size
         # Active clusters are renumbered in order of their first original, so ordering stays stable.
         _, first, inverse = np.unique(groups, return_index=True, return_inverse=True)
         inverse = inverse.reshape(-1)
@@ -448,7 +636,9 @@ class _State:
         new_share[old_alive] = self.share[k][old_alive] * within[old_group[old_alive]]
         new_group[new_share == 0] = -1
         self.group[k], self.share[k] = new_group, new_share
-        self.maps[k] = merged.columns(self.maps[k])
+        # maps[k]'s columns are not merged: `update(k)` rewrites maps[k] before anything reads it
+        # (compaction runs only right before the update of its level).
+        self.maps[k] = np.empty((0, 0))
         self.mass[k] = new_mass
         self.joint[k] = merged.rows(self.joint[k])
         self.q[k] = self.joint[k] / np.maximum(new_mass, LOG_FLOOR)[:, None]
@@ -482,8 +672,14 @@ class _GroupSum:
         self.extras = [
             (group_of[rank == r], order[rank == r]) for r in range(1, int(sizes.max(initial=1)))
         ]
+        self.aggregation = sparse.csr_matrix(
+            (np.ones(order.shape[0]), (group_of, order)), shape=(n_groups, target.shape[0])
+        )
 
     def rows(self, matrix: np.ndarray) -> np.ndarray:
+        if len(self.extras) > 4:
+            # Large groups (near-copies merged): one sparse aggregation product, not a pass per rank.
+            return np.asarray(self.aggregation @ matrix)
         out = matrix[self.first]
         for groups, members in self.extras:
             out[groups] += matrix[members]
@@ -591,21 +787,36 @@ def _solve_hib(
         r / r.sum(axis=1, keepdims=True)
         for r in chain_relevance(relevance / relevance.sum(axis=1, keepdims=True), links)
     )
-    state = _State(levels_relevance, links, p_x_arr, config.beta, config.kl_direction)
+    state = _State(
+        levels_relevance,
+        links,
+        p_x_arr,
+        config.beta,
+        config.kl_direction,
+        np.float32 if config.effective_float32 else np.float64,
+    )
     trace: list[float] = []
     converged = False
+    settled = config.stop_rule is StopRule.SETTLED
+    labels, unchanged = None, 0
     for iteration in range(1, config.max_iters + 1):
         for k in range(1, state.n + 1):
             if config.merge_copies:
-                state.compact(k, config.merge_tol)
+                state.compact(k, config.effective_merge_tol)
             state.update(k)
         trace.append(state.objective())
+        if settled:
+            now = state.labels()
+            unchanged = unchanged + 1 if labels is not None and np.array_equal(now, labels) else 0
+            labels = now
         # |change|, not the signed decrease: with the paper's KL direction the objective can rise.
         if iteration >= max(config.min_iters, 2):
             decrease = trace[-2] - trace[-1]
-            if abs(decrease) < config.tol or (
-                config.stop_when_not_decreasing and decrease < config.tol
-            ):
+            if settled:
+                done = unchanged >= config.settle_iters and abs(decrease) < config.settle_tol
+            else:
+                done = abs(decrease) < config.tol
+            if done or (config.stop_when_not_decreasing and decrease < config.tol):
                 converged = True
                 break
     objective = np.asarray(trace)
