@@ -1,12 +1,18 @@
 """Scaling of `solve_hib` on realistic 3-level problems (60 items, 20 subtasks, 5 tasks).
 
-    python benchmarks/hib_scaling.py [--sizes 100 500 1000 2000 5000] [--reference-max 100]
+    nice python benchmarks/hib_scaling.py [--sizes 300 1000 2000 5000 10000]
+        [--strict-max 5000] [--reference-max 300]
 
-Prints a Markdown table: N, wall time, iterations, converged, monotone, active clusters per level
-at the end, peak memory (tracemalloc peak of the solve: numpy reports its buffers to it), the
-log-log slope of time against N, and for N <= --reference-max the plain reference solver
-(benchmarks/hib_reference.py) timed in the same run, the time ratio, and the largest deviation
-between the two (dense maps and p(t|s), all levels) and whether all assignments agree.
+One run reports, per N: the default solver (settled stopping rule: no assignment of any level
+changed for 5 iterations and |dC| < 1e-4; near-copies merged at 1e-4; float32 logits), the strict
+rule (|dC| < 1e-8, float64, exact copies only: the solver as it was) for N <= --strict-max, and the
+plain reference solver of the same equations (benchmarks/hib_reference.py) for N <= --reference-max.
+Columns: wall and CPU (process) time, iterations, converged, active clusters per level at the end,
+peak memory (tracemalloc peak of the solve: numpy reports its buffers to it), ratios of times, and
+the fraction of points whose clusters at every level equal the strict solution's (each cluster of
+the settled solution mapped to the strict cluster holding most of its points), plus the log-log
+slope of the settled solver's CPU time against N. On a shared machine, CPU time is the figure to
+compare; wall time includes waiting for the cores.
 """
 
 from __future__ import annotations
@@ -17,79 +23,119 @@ import tracemalloc
 
 import numpy as np
 
-from ashita.ib.hib import HIBConfig, solve_hib
+from ashita.ib.hib import HIBConfig, StopRule, solve_hib
 from hib_problem import realistic_problem
 from hib_reference import reference_hib
 
 
 def timed(fn):
     tracemalloc.start()
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     out = fn()
-    wall = time.perf_counter() - start
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
-    return out, wall, peak / 2**20
+    return out, wall, cpu, peak / 2**20
+
+
+def composed_labels(levels_assignments: list[np.ndarray]) -> np.ndarray:
+    """(levels, N): each primitive's cluster at every level through the hard assignments."""
+    path, out = np.arange(levels_assignments[0].shape[0]), []
+    for assignment in levels_assignments:
+        path = assignment[path]
+        out.append(path)
+    return np.array(out)
+
+
+def partition_agreement(a: np.ndarray, b: np.ndarray) -> float:
+    """Fraction of points on which the partitions `a` and `b` agree at every level (see module)."""
+    ok = np.ones(a.shape[1], dtype=bool)
+    for la, lb in zip(a, b, strict=True):
+        order = np.argsort(la, kind="stable")
+        starts = np.flatnonzero(np.r_[True, la[order][1:] != la[order][:-1]])
+        for begin, end in zip(starts, np.r_[starts[1:], order.shape[0]], strict=True):
+            members = order[begin:end]
+            ok[members] &= lb[members] == np.bincount(lb[members]).argmax()
+    return float(ok.mean())
+
+
+def labels_of(result) -> np.ndarray:
+    return composed_labels([level.assignment for level in result.levels])
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sizes", type=int, nargs="+", default=[100, 500, 1000, 2000, 5000])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[300, 1000, 2000, 5000, 10000])
     parser.add_argument(
-        "--reference-max", type=int, default=100, help="largest N for the reference"
+        "--strict-max", type=int, default=5000, help="largest N for the strict rule"
+    )
+    parser.add_argument(
+        "--reference-max", type=int, default=300, help="largest N for the reference"
     )
     parser.add_argument("--beta", type=float, default=10.0)
-    parser.add_argument("--no-merge", action="store_true", help="solver without copy merging")
-    parser.add_argument(
-        "--literal-stop",
-        action="store_true",
-        help="stop when the objective stops decreasing (the paper's rule read literally)",
-    )
     args = parser.parse_args()
-    config = HIBConfig(
-        beta=args.beta, merge_copies=not args.no_merge, stop_when_not_decreasing=args.literal_stop
-    )
+    settled_config = HIBConfig(beta=args.beta)
+    strict_config = HIBConfig(beta=args.beta, stop_rule=StopRule.STRICT)
+    print(f"beta = {args.beta}; settled: {settled_config}; strict: {strict_config}")
     print(
-        f"beta = {args.beta}, merge_copies = {config.merge_copies}, tol = {config.tol}, "
-        f"literal stop = {config.stop_when_not_decreasing}"
+        "| N | settled wall s | settled CPU s | it | conv | active | peak MiB "
+        "| strict wall s | strict CPU s | it | conv | peak MiB | CPU ratio | same partitions "
+        "| reference wall s | reference CPU s | it | ref/settled CPU | ref/strict CPU "
+        "| ref = strict assignments |"
     )
-    print(
-        "| N | time (s) | iterations | converged | monotone | active clusters | peak MiB "
-        "| reference (s) | ratio | max deviation | same assignments |"
-    )
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
-    times = []
+    print("|" + "---|" * 20)
+    sizes, cpus = [], []
     for n in args.sizes:
         relevance, chain = realistic_problem(n)
-        result, wall, peak = timed(lambda: solve_hib(relevance, chain, config=config))  # noqa: B023
-        times.append(wall)
-        ref_cells = ["-", "-", "-", "-"]
-        if n <= args.reference_max:
-            ref, ref_wall, _ = timed(lambda: reference_hib(relevance, chain, args.beta))  # noqa: B023
-            deviation = max(
-                max(np.abs(lv.p_s_given_prev - m).max(), np.abs(lv.p_t_given_s - q).max())
-                for lv, m, q in zip(result.levels, ref["maps"], ref["p_t_given_s"], strict=True)
+        settled, wall, cpu, peak = timed(lambda: solve_hib(relevance, chain, config=settled_config))  # noqa: B023
+        sizes.append(n)
+        cpus.append(cpu)
+        active = "/".join(str(level.n_active) for level in settled.levels)
+        cells = [
+            str(n),
+            f"{wall:.2f}",
+            f"{cpu:.2f}",
+            str(settled.iterations),
+            str(settled.converged),
+            active,
+            f"{peak:.0f}",
+        ]
+        strict = None
+        if n <= args.strict_max:
+            strict, s_wall, s_cpu, s_peak = timed(
+                lambda: solve_hib(relevance, chain, config=strict_config)  # noqa: B023
             )
-            same = all(
-                np.array_equal(lv.assignment, np.argmax(m, axis=1))
-                for lv, m in zip(result.levels, ref["maps"], strict=True)
-            )
-            same = same and ref["iterations"] == result.iterations
-            ref_cells = [
-                f"{ref_wall:.2f}",
-                f"{ref_wall / wall:.0f}x",
-                f"{deviation:.1e}",
-                str(same),
+            same = partition_agreement(labels_of(settled), labels_of(strict))
+            cells += [
+                f"{s_wall:.2f}",
+                f"{s_cpu:.2f}",
+                str(strict.iterations),
+                str(strict.converged),
+                f"{s_peak:.0f}",
+                f"{s_cpu / cpu:.1f}x",
+                f"{100 * same:.2f} %",
             ]
-        active = "/".join(str(level.n_active) for level in result.levels)
-        print(
-            f"| {n} | {wall:.2f} | {result.iterations} | {result.converged} | {result.monotone} "
-            f"| {active} | {peak:.0f} | " + " | ".join(ref_cells) + " |",
-            flush=True,
-        )
-    if len(times) >= 2:
-        slope = np.polyfit(np.log(args.sizes), np.log(times), 1)[0]
-        print(f"\nlog-log slope of time against N: {slope:.2f}")
+        else:
+            cells += ["-"] * 7
+        if n <= args.reference_max:
+            ref, r_wall, r_cpu, _ = timed(lambda: reference_hib(relevance, chain, args.beta))  # noqa: B023
+            ref_labels = composed_labels([np.argmax(m, axis=1) for m in ref["maps"]])
+            cells += [
+                f"{r_wall:.2f}",
+                f"{r_cpu:.2f}",
+                str(ref["iterations"]),
+                f"{r_cpu / cpu:.0f}x",
+                f"{r_cpu / s_cpu:.1f}x" if strict is not None else "-",
+                str(bool(np.array_equal(ref_labels, labels_of(strict))))
+                if strict is not None
+                else "-",
+            ]
+        else:
+            cells += ["-"] * 6
+        print("| " + " | ".join(cells) + " |", flush=True)
+    if len(sizes) >= 2:
+        slope = np.polyfit(np.log(sizes), np.log(cpus), 1)[0]
+        print(f"\nlog-log slope of the settled solver's CPU time against N: {slope:.2f}")
 
 
 if __name__ == "__main__":

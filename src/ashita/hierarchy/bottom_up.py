@@ -122,6 +122,8 @@ class BottomUp:
     iterations: int
     converged: bool
     objective: np.ndarray
+    label_changes: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    """Per H-IB iteration, primitives whose cluster changed at some level (empty: recursive IB)."""
 
 
 def bottom_up(
@@ -154,6 +156,7 @@ def bottom_up(
             result.iterations,
             result.converged,
             result.objective,
+            result.label_changes,
         )
     return _recursive_ib(rows, rel, chain, p_x, config.hib)
 

@@ -7,6 +7,7 @@ from enum import Enum
 
 import numpy as np
 
+from ashita import checks
 from ashita.backends.embedding import TextEncoder
 from ashita.data import PrimitiveSet, TaskHierarchy
 from ashita.errors import AshitaError, ConfigError
@@ -46,8 +47,13 @@ class SceneUpdateConfig:
     or the paper-faithful top-down choice. `top_down` applies to the paper mode."""
     context: ContextConfig = field(default_factory=ContextConfig)
     """Settings of the extension (context grounding only)."""
+    spatial_floor: float = 0.1
+    """Weight of the embedding relevance p_e mixed into the spatially-informed relevance of rounds
+    after the first (`hierarchy.spatial.spatial_relevance`): (1 - w) p(t|x, groundings) + w p_e.
+    0 is the paper's product alone, whose near-zero entries make H-IB oscillate (issue 16)."""
 
     def __post_init__(self) -> None:
+        checks.finite("spatial_floor", self.spatial_floor, 0.0, 1.0)
         check_grounding_mode(self)
 
 
@@ -101,7 +107,9 @@ def scene_hierarchy_update(
     sims = cosine_similarities(prims.unit_features(), item_embeddings)
     p_e = embedding_relevance(sims, config.bottom_up.temperature)
     relevance = (
-        spatial_relevance(p_e, prims.centers, index, spatial_priors) if spatial_priors else p_e
+        spatial_relevance(p_e, prims.centers, index, spatial_priors, config.spatial_floor)
+        if spatial_priors
+        else p_e
     )
     kept = similarity_filter(
         sims,

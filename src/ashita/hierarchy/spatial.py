@@ -45,12 +45,20 @@ def spatial_relevance(
     centers: np.ndarray,
     index: EntityIndex,
     priors: dict[str, tuple[np.ndarray, float]],
+    floor: float = 0.0,
 ) -> np.ndarray:
-    """p(t|s_i) proportional to p_s(t|s_i) p_e(t|s_i) (docs/method.md, section 5), (N, T_1).
+    """p(t|s_i) proportional to p_s(t|s_i) p_e(t|s_i) (docs/method.md, section 5), (N, T_1), floored.
 
     p_s(t|s_i) = p_s(s_i|t) p(t) / p(s_i) with a uniform p(t); p(s_i) cancels in the normalisation
     over t. An ungrounded item has no spatial information: p_s(s_i|t) = 1/N, so it keeps p_e alone
     relative to the other ungrounded items while grounded items are sharpened around their place.
+
+    floor: the result is (1 - floor) * that + floor * p_e, a mixture in which the previous
+    groundings are wrong with probability `floor`. Unfloored, a grounded item's relevance is
+    exp(-(d - r)^2 / r^2) / ... for every primitive outside its radius: on a 20,000-primitive map
+    90 % of the entries fell below 1e-30 (80 % below 1e-100, some exactly 0), and the H-IB update
+    on such rows ran into a limit cycle (period 5, |dC| ~ 0.1) instead of converging. With the
+    floor, log p(t|x) >= log(floor) + log p_e(t|x), bounded like the first round's.
     """
     n = centers.shape[0]
     likelihood = np.full(embedding_relevance.shape, 1.0 / max(n, 1))
@@ -61,4 +69,7 @@ def spatial_relevance(
     product = likelihood * embedding_relevance
     total = product.sum(axis=1, keepdims=True)
     # A primitive far from every grounded item and with p_e ~ 0 elsewhere keeps its p_e.
-    return np.where(total > 0, product / np.maximum(total, 1e-300), embedding_relevance)
+    spatial = np.where(total > 0, product / np.maximum(total, 1e-300), embedding_relevance)
+    if floor <= 0:
+        return spatial
+    return (1.0 - floor) * spatial + floor * embedding_relevance

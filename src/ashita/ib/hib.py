@@ -266,6 +266,8 @@ class HIBResult:
     p_x: np.ndarray
     relevance: tuple[np.ndarray, ...]  # p(t_k|x) for k = 1..n, each (N, T_k)
     config: HIBConfig = field(default_factory=HIBConfig)
+    label_changes: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    """Per iteration, how many primitives changed their cluster at some level (the first: N)."""
 
     def to_json(self, sparse_threshold: float | None = None) -> dict:
         """The `ashita hib` output contract (docs/formats.md): dense, all clusters as columns.
@@ -798,17 +800,18 @@ def _solve_hib(
     trace: list[float] = []
     converged = False
     settled = config.stop_rule is StopRule.SETTLED
-    labels, unchanged = None, 0
+    labels, unchanged, changes = None, 0, []
     for iteration in range(1, config.max_iters + 1):
         for k in range(1, state.n + 1):
             if config.merge_copies:
                 state.compact(k, config.effective_merge_tol)
             state.update(k)
         trace.append(state.objective())
-        if settled:
-            now = state.labels()
-            unchanged = unchanged + 1 if labels is not None and np.array_equal(now, labels) else 0
-            labels = now
+        now = state.labels()
+        moved = n_x if labels is None else int(np.any(now != labels, axis=0).sum())
+        changes.append(moved)
+        unchanged = unchanged + 1 if moved == 0 else 0
+        labels = now
         # |change|, not the signed decrease: with the paper's KL direction the objective can rise.
         if iteration >= max(config.min_iters, 2):
             decrease = trace[-2] - trace[-1]
@@ -845,4 +848,5 @@ def _solve_hib(
         p_x=p_x_arr,
         relevance=levels_relevance,
         config=config,
+        label_changes=np.asarray(changes, dtype=np.int64),
     )
