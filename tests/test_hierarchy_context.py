@@ -148,3 +148,16 @@ def test_empty_candidates_leave_the_item_ungrounded(encoder):
     result = scene_hierarchy_update(subset, twin_tasks(), encoder, CONTEXT)
     # Something is still chosen for every item (the nearest names), and sinks stay room-coherent.
     assert set(result.groundings) >= {"cook.s0.i0", "cook.s1.i0"}
+
+
+def test_touching_pairs_is_the_dense_box_overlap():
+    from ashita.hierarchy.context import touching_pairs
+
+    rng = np.random.default_rng(7)
+    for n in (1, 2, 40, 300):
+        lo = rng.uniform(0, 6, size=(n, 3))
+        hi = lo + rng.uniform(0.01, 1.2, size=(n, 3))
+        dense = np.all(lo[:, None, :] <= hi[None, :, :], axis=2) & np.all(
+            lo[None, :, :] <= hi[:, None, :], axis=2
+        )
+        np.testing.assert_array_equal(touching_pairs(lo, hi).toarray(), dense)

@@ -90,6 +90,13 @@ class ContextConfig:
         checks.unit_interval("landmark_floor", self.landmark_floor)
 
 
+def _anchor_tree(marks: np.ndarray):
+    """k-d tree of a room's anchor positions (nearest anchor per instance in O(log M))."""
+    from scipy.spatial import cKDTree
+
+    return cKDTree(marks)
+
+
 @dataclass(frozen=True)
 class RoomKind:
     """A kind of room: the words that name it and the furniture that marks it."""
@@ -171,6 +178,25 @@ def candidate_rows(
     return out
 
 
+def touching_pairs(lo: np.ndarray, hi: np.ndarray) -> sparse.csr_matrix:
+    """(M, M) boolean adjacency of the boxes [lo, hi] that overlap (each box with itself).
+
+    Pairs come from a k-d tree of the box centres within the largest possible centre distance
+    (Chebyshev), then the exact interval test: memory and time grow with the touching pairs, not
+    M^2 (a name with thousands of candidates on a building-scale map).
+    """
+    from scipy.spatial import cKDTree
+
+    n = lo.shape[0]
+    centre, half = (lo + hi) / 2, (hi - lo) / 2
+    reach = 2 * float(half.max(initial=0.0))
+    pairs = cKDTree(centre).query_pairs(reach * (1 + 1e-9) + 1e-12, p=np.inf, output_type="ndarray")
+    i, j = pairs[:, 0], pairs[:, 1]
+    keep = np.all(lo[i] <= hi[j], axis=1) & np.all(lo[j] <= hi[i], axis=1)
+    i, j = np.r_[i[keep], j[keep], np.arange(n)], np.r_[j[keep], i[keep], np.arange(n)]
+    return sparse.csr_matrix((np.ones(i.shape[0], dtype=bool), (i, j)), shape=(n, n))
+
+
 def instances(
     rows: np.ndarray, prims: PrimitiveSet, sims: np.ndarray, config: ContextConfig
 ) -> list[Instance]:
@@ -185,10 +211,7 @@ def instances(
         rows = rows[sims[rows] >= config.similarity_floor * best]
     lo = prims.mins[rows] - config.touch / 2
     hi = prims.maxs[rows] + config.touch / 2
-    overlap = np.all(lo[:, None, :] <= hi[None, :, :], axis=2) & np.all(
-        lo[None, :, :] <= hi[:, None, :], axis=2
-    )
-    _, component = connected_components(sparse.csr_matrix(overlap), directed=False)
+    _, component = connected_components(touching_pairs(lo, hi), directed=False)
     out = []
     for comp in range(component.max() + 1):
         members = rows[component == comp]
@@ -313,6 +336,7 @@ def ground_in_context(
     """
     candidates = candidate_rows(index, bu, similarities, config.global_candidates)
     anchors: dict[int, np.ndarray] = {}
+    trees: dict = {}  # room -> k-d tree of its anchors, built on first use
     rooms_of_items: dict[int, tuple[int, float]] = {}
     if config.room_anchors and encoder is not None:
         rooms = load_rooms()
@@ -350,9 +374,9 @@ def ground_in_context(
             room, weight = rooms_of_items.get(int(j), (-1, 0.0))
             marks = anchors.get(room)
             if marks is not None and marks.shape[0]:
-                nearest = np.min(
-                    np.linalg.norm(pos[:, None, :] - marks[None, :, :], axis=2), axis=1
-                )
+                if room not in trees:
+                    trees[room] = _anchor_tree(marks)
+                nearest = trees[room].query(pos)[0]
                 room_penalty = weight * np.minimum(nearest**2 / scale, config.cap)
             options.append((j, found, log_p))
             unary.append(log_p - room_penalty)

@@ -74,6 +74,11 @@ def cache_path(cache_dir: Path, encoder_spec: str, names: Sequence[str]) -> Path
     return cache_dir / f"{safe_spec}-{names_digest(names)}.npy"
 
 
+# Rows labelled per `nearest` call in `nearest_labels`: the (rows, names) similarity block stays
+# ~10 MB on a 100,000-primitive map instead of N x names.
+_LABEL_CHUNK = 4096
+
+
 @dataclass(frozen=True)
 class WordBankConfig:
     """Where the names come from and whether their embeddings persist between runs."""
@@ -157,7 +162,12 @@ class WordBank:
         features = np.ascontiguousarray(features)
         key = (features.shape, str(features.dtype), hashlib.sha256(features.tobytes()).hexdigest())
         if key not in self._label_cache:
-            self._label_cache[key] = tuple(best[0][0] for best in self.nearest(features, 1))
+            labels: list[str] = []
+            for start in range(0, features.shape[0], _LABEL_CHUNK):  # bounded similarity blocks
+                labels += [
+                    best[0][0] for best in self.nearest(features[start : start + _LABEL_CHUNK], 1)
+                ]
+            self._label_cache[key] = tuple(labels)
         return self._label_cache[key]
 
     def nearest(self, features: np.ndarray, k: int) -> list[list[tuple[str, float]]]:

@@ -647,13 +647,13 @@ class _State:
         if k < self.n:
             # Merged members' rows above are copies; their mass-weighted mean keeps rounding exact.
             denom = np.maximum(new_mass, LOG_FLOOR)
-            self.maps[k + 1] = merged.rows(self.maps[k + 1] * mass[:, None]) / denom[:, None]
+            self.maps[k + 1] = merged.weighted_rows(self.maps[k + 1], mass) / denom[:, None]
             self.row_plogp[k + 1] = merged.rows(self.row_plogp[k + 1] * mass) / denom
         # Levels above are unchanged: they see level k only through sums over copies.
 
 
 class _GroupSum:
-    """Sums of rows (or columns) over groups: target[i] = new index of i, -1 = dropped.
+    """Sums of rows over groups: target[i] = new index of i, -1 = dropped.
 
     Each group's first member is gathered, the others are added rank by rank (in member order,
     as a plain sum would): merges are few per call, so this beats reduceat, which is slow along
@@ -687,10 +687,21 @@ class _GroupSum:
             out[groups] += matrix[members]
         return out
 
-    def columns(self, matrix: np.ndarray) -> np.ndarray:
-        out = matrix[:, self.first]
+    def weighted_rows(self, matrix: np.ndarray, weights: np.ndarray) -> np.ndarray:
+        """rows(matrix * weights[:, None]) without forming the weighted copy of `matrix`."""
+        if len(self.extras) > 4:
+            weighted = sparse.csr_matrix(
+                (
+                    weights[self.aggregation.indices],
+                    self.aggregation.indices,
+                    self.aggregation.indptr,
+                ),
+                shape=self.aggregation.shape,
+            )
+            return np.asarray(weighted @ matrix)
+        out = matrix[self.first] * weights[self.first, None]
         for groups, members in self.extras:
-            out[:, groups] += matrix[:, members]
+            out[groups] += matrix[members] * weights[members, None]
         return out
 
 
@@ -741,7 +752,11 @@ def _copy_groups(q: np.ndarray, up: np.ndarray | None, tol: float) -> np.ndarray
     reference = first[inverse[candidates]]
     far = np.abs(q[candidates] - q[reference]).max(axis=1) > tol
     if up is not None:
-        far |= np.abs(up[candidates] - up[reference]).max(axis=1) > tol
+        step = max(1, _BLOCK_ELEMS // max(up.shape[1], 1))  # bounded temporaries
+        for start in range(0, candidates.shape[0], step):
+            block = slice(start, start + step)
+            diff = np.abs(up[candidates[block]] - up[reference[block]]).max(axis=1)
+            far[block] |= diff > tol
     split = candidates[far]
     group[split] = first.shape[0] + split
     return group
