@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from scipy.special import xlogy
 
 from ashita.errors import AshitaError
-from ashita.ib.hib import HIBConfig, KLDirection, StopRule, solve_hib
+from ashita.ib.hib import HIBConfig, KLDirection, Precision, StopRule, solve_hib
 from ashita.ib.measures import safe_log
 
 # The tutorial's tables with rows = conditioning variable (the paper prints the transposes).
@@ -401,7 +401,10 @@ def test_settled_rule_stops_early_with_nearly_the_strict_partitions():
     for seed in range(4):
         relevance, chain = realistic_problem(n=100, seed=seed)
         strict = solve_hib(relevance, chain, config=Strict(beta=10))
-        for config in (HIBConfig(beta=10), HIBConfig(beta=10, float32=False, merge_tol=1e-12)):
+        for config in (
+            HIBConfig(beta=10),
+            HIBConfig(beta=10, precision=Precision.FLOAT64, merge_tol=1e-12),
+        ):
             settled = solve_hib(relevance, chain, config=config)
             assert settled.converged and settled.iterations < strict.iterations
             assert abs(settled.objective[-1] - settled.objective[-2]) < config.settle_tol

@@ -58,6 +58,17 @@ class StopRule(str, Enum):
     iterations more on the benchmark problems, with (almost) the same assignments."""
 
 
+class Precision(str, Enum):
+    """Floating-point precision of the update's logits."""
+
+    AUTO = "auto"
+    """float32 under the settled rule, float64 under the strict rule."""
+    FLOAT32 = "float32"
+    """float32 logits and exp (about twice as fast)."""
+    FLOAT64 = "float64"
+    """float64 throughout."""
+
+
 class KLDirection(str, Enum):
     """Which KL divergence the assignment update uses."""
 
@@ -101,11 +112,11 @@ class HIBConfig:
     have near-identical updates and end up as copies; merging them early is most of the speed-up,
     checked against the strict solution in `benchmarks/hib_scaling.py`), 1e-12 (copies up to
     rounding: results do not change) under the strict rule."""
-    float32: bool | None = None
-    """Compute the update's logits and their exp() in float32 (maps, masses and conditionals stay
-    float64). Entries below exp(-80) of their row's largest are then exactly 0 (in float64 they
-    would be < 2e-35 of it). None: on under the settled rule, off under the strict one; the
-    benchmark reports the fraction of points assigned as in the strict float64 solution."""
+    precision: Precision = Precision.AUTO
+    """Precision of the update's logits and their exp() (maps, masses and conditionals are always
+    float64). In float32, entries below exp(-80) of their row's largest are exactly 0 (in float64
+    they would be < 2e-35 of it). auto: float32 under the settled rule, float64 under the strict
+    one; the benchmark reports the fraction of points assigned as in the strict float64 solution."""
     stop_when_not_decreasing: bool = False
     """Stop at the first iteration (after min_iters) whose objective did not fall by tol: the
     paper's rule C_tau - C_tau+1 < tol read literally. With the paper's KL direction the objective
@@ -120,10 +131,10 @@ class HIBConfig:
 
     @property
     def effective_float32(self) -> bool:
-        """`float32`, or its default for the stop rule."""
-        if self.float32 is not None:
-            return bool(self.float32)
-        return self.stop_rule is StopRule.SETTLED
+        """Whether the logits are float32 (`precision`, auto resolved by the stop rule)."""
+        if self.precision is Precision.AUTO:
+            return self.stop_rule is StopRule.SETTLED
+        return self.precision is Precision.FLOAT32
 
     def __post_init__(self) -> None:
         # beta multiplies divergences inside exp(); past MAX_BETA the update is a hard assignment
@@ -304,7 +315,7 @@ class HIBResult:
                 "kl_direction": self.config.kl_direction.value,
                 "merge_copies": bool(self.config.merge_copies),
                 "merge_tol": self.config.effective_merge_tol,
-                "float32": self.config.effective_float32,
+                "precision": "float32" if self.config.effective_float32 else "float64",
                 "stop_rule": self.config.stop_rule.value,
                 "settle_iters": int(self.config.settle_iters),
                 "settle_tol": float(self.config.settle_tol),
