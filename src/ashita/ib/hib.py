@@ -463,9 +463,11 @@ class _State:
 
     def dense_map(self, j: int) -> np.ndarray:
         """maps[j], formed if it is still the identity."""
-        if self.maps[j] is None:
-            self.maps[j] = np.eye(self.mass[j - 1].shape[0])
-        return self.maps[j]
+        matrix = self.maps[j]
+        if matrix is None:
+            matrix = np.eye(self.mass[j - 1].shape[0])
+            self.maps[j] = matrix
+        return matrix
 
     def bury(self, j: int, dying: np.ndarray) -> None:
         """Set clusters of level j whose mass fell below MASS_FLOOR to exactly zero mass.
@@ -555,6 +557,7 @@ class _State:
             if single:
                 # exp in float32, then minus exp(floor) into the float64 block: clipped entries
                 # become exact zeros (so clusters fed only by them die), the others move by 2e-35.
+                assert scratch is not None
                 ex = scratch[: stop - start]
                 np.exp(logits, out=ex)
                 np.subtract(ex, _EXP_FLOOR_32, out=block)
@@ -658,7 +661,9 @@ class _State:
         if k < self.n:
             # Merged members' rows above are copies; their mass-weighted mean keeps rounding exact.
             denom = np.maximum(new_mass, LOG_FLOOR)
-            self.maps[k + 1] = merged.weighted_rows(self.maps[k + 1], mass) / denom[:, None]
+            above = self.maps[k + 1]
+            assert above is not None  # formed above, before the merge
+            self.maps[k + 1] = merged.weighted_rows(above, mass) / denom[:, None]
             self.row_plogp[k + 1] = merged.rows(self.row_plogp[k + 1] * mass) / denom
         # Levels above are unchanged: they see level k only through sums over copies.
 
@@ -773,6 +778,12 @@ def _copy_groups(q: np.ndarray, up: np.ndarray | None, tol: float) -> np.ndarray
     return group
 
 
+def _formed(matrix: np.ndarray | None) -> np.ndarray:
+    """A map after the loop: every level was updated at least once, so none is the identity."""
+    assert matrix is not None
+    return matrix
+
+
 def solve_hib(
     relevance: np.ndarray,
     chain: Sequence[np.ndarray] = (),
@@ -856,7 +867,7 @@ def _solve_hib(
         group, share, _ = _prune_originals(state.group[k], state.share[k], state.mass[k])
         levels.append(
             HIBLevel(
-                active_p_s_given_prev=state.maps[k],
+                active_p_s_given_prev=_formed(state.maps[k]),
                 active_p_s=state.mass[k],
                 active_p_t_given_s=state.q[k],
                 group=group,
