@@ -96,11 +96,14 @@ def test_hib_sparse_output_holds_the_dense_entries_above_the_threshold(tmp_path,
     compact = json.loads(capsys.readouterr().out)
     for full, small in zip(dense["levels"], compact["levels"], strict=True):
         matrix = np.array(full["p_s_given_prev"])
-        coo = small["p_s_given_prev"]
-        assert coo["format"] == "coo" and coo["shape"] == list(matrix.shape)
-        rebuilt = np.zeros(matrix.shape)
-        rebuilt[coo["rows"], coo["cols"]] = coo["values"]
-        np.testing.assert_array_equal(rebuilt, np.where(matrix > 1e-6, matrix, 0.0))
+        form = small["p_s_given_prev"]
+        assert form["format"] == "factored" and form["shape"] == list(matrix.shape)
+        active = np.zeros(form["active_shape"])
+        active[form["rows"], form["cols"]] = form["values"]
+        group, share = np.array(form["group"]), np.array(form["share"])
+        rebuilt = np.where(group >= 0, active[form["member_row"]][:, group] * share, 0.0)
+        np.testing.assert_allclose(rebuilt, matrix, rtol=0, atol=1e-6 * active.shape[1])
+        np.testing.assert_array_equal(rebuilt[matrix > 1e-6], matrix[matrix > 1e-6])
         assert small["assignment"] == full["assignment"]
     assert main(["hib", path, "--sparse", "2"]) != 0
 

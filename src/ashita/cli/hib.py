@@ -69,9 +69,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         const=SPARSE_THRESHOLD,
         default=None,
         metavar="THRESHOLD",
-        help="write each level's p_s_given_prev as COO triplets of the entries > THRESHOLD "
-        f"(default {SPARSE_THRESHOLD:g}; a row then omits at most THRESHOLD x its number of "
-        "clusters of mass), instead of a dense N x N matrix",
+        help="write each level's p_s_given_prev in the solver's factored form (active clusters, "
+        "the originals' group and share, and COO triplets of the active entries > THRESHOLD; "
+        f"default {SPARSE_THRESHOLD:g}: a row omits at most THRESHOLD x the active clusters of "
+        "mass), instead of a dense N x N matrix",
     )
     return parser
 

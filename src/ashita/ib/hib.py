@@ -235,25 +235,6 @@ class HIBLevel:
         candidates = np.where(scores == best, top_orig[None, :], self.n_clusters)
         return candidates.min(axis=1)[member_rows]
 
-    def sparse_p_s_given_prev(self, threshold: float) -> sparse.csr_matrix:
-        """p(s_k|s_{k-1}) as in `p_s_given_prev`, without the entries <= threshold (CSR)."""
-        rows, member_rows = self._member_rows()
-        alive = np.flatnonzero(self.group >= 0)
-        active = sparse.csr_matrix(np.where(rows > threshold, rows, 0.0))
-        expand = sparse.csr_matrix(
-            (self.share[alive], (self.group[alive], alive)),
-            shape=(self.n_active, self.n_clusters),
-        )
-        pick = sparse.csr_matrix(
-            (np.ones(member_rows.shape[0]), (np.arange(member_rows.shape[0]), member_rows)),
-            shape=(member_rows.shape[0], rows.shape[0]),
-        )
-        out = (pick @ (active @ expand)).tocsr()
-        out.data[out.data <= threshold] = 0.0
-        out.eliminate_zeros()
-        out.sort_indices()
-        return out
-
     @property
     def active_assignment(self) -> np.ndarray:
         """argmax over active clusters for every active member: (A_{k-1},)."""
@@ -284,19 +265,27 @@ class HIBResult:
         """The `ashita hib` output contract (docs/formats.md): dense, all clusters as columns.
 
         Extra keys beyond the contract: "monotone" and the resolved "config". With `sparse_threshold`,
-        each level's "p_s_given_prev" is {"format": "coo", "shape", "threshold", "rows", "cols",
-        "values"}: only entries > threshold, so a row's omitted mass is at most threshold times
-        the number of clusters (and the file grows with the non-negligible entries, not N^2).
+        each level's "p_s_given_prev" is the solver's factored form, {"format": "factored",
+        "shape": [C_prev, C], "threshold", "active_shape", "member_row", "group", "share", "rows",
+        "cols", "values"}: p(c | m) = A[member_row[m], group[c]] * share[c] (0 where group[c] = -1), with
+        the active matrix A given by the COO triplets of its entries > threshold (its last row is
+        the prior, for members of zero mass). A row omits at most threshold x (active clusters) of
+        mass, and the file grows with the non-negligible active entries, not with N^2.
         """
 
         def maps(level: HIBLevel) -> object:
             if sparse_threshold is None:
                 return level.p_s_given_prev.tolist()
-            coo = level.sparse_p_s_given_prev(sparse_threshold).tocoo()
+            rows, member_rows = level._member_rows()
+            coo = sparse.coo_matrix(np.where(rows > sparse_threshold, rows, 0.0))
             return {
-                "format": "coo",
-                "shape": [int(v) for v in coo.shape],
+                "format": "factored",
+                "shape": [int(level.member_group.shape[0]), level.n_clusters],
                 "threshold": float(sparse_threshold),
+                "active_shape": [int(v) for v in rows.shape],
+                "member_row": member_rows.tolist(),
+                "group": level.group.tolist(),
+                "share": level.share.tolist(),
                 "rows": coo.row.tolist(),
                 "cols": coo.col.tolist(),
                 "values": coo.data.tolist(),
