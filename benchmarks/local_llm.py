@@ -16,10 +16,8 @@ OUT/local-llm.json.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import resource
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -54,10 +52,13 @@ def run_one(llm: str, cases, methods, out: Path) -> dict:
     report = summarise(grid, cases, methods, {"llm": llm})
     model, _ = _models(models)
     log = model.report() if hasattr(model, "report") else None
-    n_tasks = sum(len(c.tasks) for c in cases)
+    setting_of = {c.name: c.setting.value for c in cases}
     rows = []
     for row in report.rows:
-        cells = [c for c in grid.cells if c.method == row.method]
+        n_tasks = sum(len(c.tasks) for c in cases if c.setting.value == row.setting)
+        cells = [
+            c for c in grid.cells if c.method == row.method and setting_of[c.case] == row.setting
+        ]
         per_mode = {
             mode.value: sum(c.seconds for c in cells if c.mode is mode) / max(1, n_tasks)
             for mode in (Mode.GROUNDING, Mode.TASK_ANALYSIS)
@@ -106,7 +107,8 @@ def markdown(result: dict) -> str:
     for run in result["runs"]:
         log = run["llm_log"] or {}
         usage = log.get("usage") or {}
-        rate = usage.get("completion_tokens_per_s")
+        # llama.cpp's generation rate (prompt processing is reported below the table).
+        rate = usage.get("generation_tokens_per_s", usage.get("completion_tokens_per_s"))
         fallbacks = len(log.get("fallbacks", [])) if log else "–"
         for row in run["rows"]:
             t = row["task_analysis"] or {}
@@ -126,7 +128,10 @@ def markdown(result: dict) -> str:
             u = log["usage"]
             extra = (
                 f"; {u['requests']} model requests, {u['prompt_tokens']} prompt and "
-                f"{u['completion_tokens']} completion tokens in {u['seconds']:.1f} s"
+                f"{u['completion_tokens']} completion tokens in {u['seconds']:.1f} s "
+                f"(prompt processing {u.get('prompt_eval_tokens_per_s')} tokens/s, generation "
+                f"{u.get('generation_tokens_per_s')} tokens/s, whole requests "
+                f"{u.get('completion_tokens_per_s')} completion tokens/s)"
             )
         lines.append(
             f"- {run['llm']}: {run['computed']} cells computed, {run['cached']} cached, wall "
@@ -169,12 +174,6 @@ def main(argv: list[str] | None = None) -> int:
     text = markdown(result)
     atomic_write_text(args.out / "local-llm.md", text)
     print(text)
-    print(
-        json.dumps(
-            {r["llm"]: r["llm_log"] and r["llm_log"]["fallbacks"][:5] for r in runs}, indent=1
-        ),
-        file=sys.stderr,
-    )
     return 0
 
 
