@@ -53,7 +53,7 @@ class ModelsConfig:
     force_encoder: bool = False
     """Use `encoder` even if the scene's features were made by another encoder."""
     llm: str = "offline"
-    """offline, openai:MODEL, ollama:MODEL, replay[:SPEC]."""
+    """offline, openai:MODEL, ollama:MODEL, llamacpp:smollm2, llamacpp:PATH.gguf, replay[:SPEC]."""
     llm_base_url: str | None = None
     """OpenAI-compatible server (vLLM, llama.cpp, LM Studio); none: the backend's default."""
     llm_cache: Path | None = None
@@ -129,7 +129,7 @@ ALIASES: tuple[Alias, ...] = (
         "use --encoder even if the scene was made by another",
         value=True,
     ),
-    Alias("--llm", ("models", "llm"), "offline (default), openai:MODEL, ollama:MODEL, replay"),
+    Alias("--llm", ("models", "llm"), "offline (default), openai:MODEL, llamacpp:NAME, ..."),
     Alias("--llm-base-url", ("models", "llm_base_url"), "OpenAI-compatible server URL"),
     Alias("--llm-cache", ("models", "llm_cache"), "SQLite answer cache file"),
     Alias("--llm-timeout", ("models", "llm_timeout"), "seconds per LLM request"),
