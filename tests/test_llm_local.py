@@ -156,12 +156,13 @@ def test_initial_hierarchy_is_guided_by_retrieved_examples_and_vocabulary(reason
     assert {"sink", "sofa", "fridge"} <= set(candidates)
     assert set(nearest[0].items) & set(candidates)
     assert asked.schema["properties"]["subtasks"]["maxItems"] == 6
+    assert asked.schema["properties"]["subtasks"]["minItems"] == 3  # alone it stops at two
     assert step["description"]["maxLength"] == 64
     # Whatever the tight grammar accepts, the question's own schema accepts.
     original = build_query(
         "initial_hierarchy", {"task": "wash the dishes after dinner", "example": {}}
     ).schema
-    sample = {"subtasks": [{"description": "abc", "items": [candidates[-1]]}]}
+    sample = {"subtasks": [{"description": "abc", "items": [c]} for c in candidates[-3:]]}
     assert _valid(sample, asked.schema) and _valid(sample, original)
 
 

@@ -50,6 +50,8 @@ class GuideConfig:
     """Nearest known steps shown with their items (item questions, scores, new steps)."""
     vocabulary: int = 40
     """Most scene names listed (the most frequent word-bank names of the scene's primitives)."""
+    min_subtasks: int = 3
+    """Fewest steps the grammar lets the model give for a task (alone it stops at two)."""
     max_subtasks: int = 6
     max_items: int = 4
     max_description_chars: int = 64
@@ -230,6 +232,7 @@ class GuidedLLM:
         )
         schema = copy.deepcopy(query.schema)
         subtasks = schema["properties"]["subtasks"]
+        subtasks["minItems"] = max(subtasks.get("minItems", 1), g.min_subtasks)
         subtasks["maxItems"] = g.max_subtasks
         step = subtasks["items"]["properties"]
         step["description"] = _bounded_text(g.max_description_chars)
