@@ -38,6 +38,7 @@ from ashita.data.schema import check_document
 from ashita.errors import FormatError
 from ashita.eval.world import (
     NO_OBJECT,
+    House,
     HouseConfig,
     PerceptionConfig,
     ReferenceStep,
@@ -217,6 +218,21 @@ def build_house_cases(
     perception = PerceptionConfig() if perception is None else perception
     house = generate_house(house_seed, house_config, name=name)
     tasks = make_tasks(house, np.random.default_rng([house_seed, 1]), n_tasks)
+    return perceived_cases(
+        house, tasks, settings, encoder, house_seed, perception, house_config.twin_heavy
+    )
+
+
+def perceived_cases(
+    house: House,
+    tasks: tuple[TaskCase, ...],
+    settings: Sequence[Setting],
+    encoder: Any,
+    house_seed: int,
+    perception: PerceptionConfig,
+    twin_heavy: bool,
+) -> list[BenchmarkCase]:
+    """One case per perception setting of one house and its tasks (named `HOUSE-SETTING`)."""
     cases = []
     for setting in settings:
         setting = Setting(setting)
@@ -228,15 +244,15 @@ def build_house_cases(
         )
         cases.append(
             BenchmarkCase(
-                name=f"{name}-{setting.value}",
+                name=f"{house.name}-{setting.value}",
                 setting=setting,
                 primitives=prims,
                 primitive_to_object=prim_to_obj,
                 objects=house.objects,
                 tasks=tasks,
                 rooms=house.rooms,
-                house=name,
-                twin_heavy=house_config.twin_heavy,
+                house=house.name,
+                twin_heavy=twin_heavy,
             )
         )
     return cases
@@ -505,26 +521,9 @@ def build_relational_suite(
         tasks = make_relational_tasks(
             house, np.random.default_rng([house_seed, 1]), config.tasks_per_house
         )
-        for setting in config.settings:
-            setting = Setting(setting)
-            prims, prim_to_obj = perceive(
-                house,
-                setting,
-                encoder,
-                np.random.default_rng([house_seed, 2, list(Setting).index(setting)]),
-                config.perception,
+        cases.extend(
+            perceived_cases(
+                house, tasks, config.settings, encoder, house_seed, config.perception, True
             )
-            cases.append(
-                BenchmarkCase(
-                    name=f"{name}-{setting.value}",
-                    setting=setting,
-                    primitives=prims,
-                    primitive_to_object=prim_to_obj,
-                    objects=house.objects,
-                    tasks=tasks,
-                    rooms=house.rooms,
-                    house=name,
-                    twin_heavy=True,
-                )
-            )
+        )
     return cases
