@@ -77,6 +77,23 @@ def time_limit(seconds: float = TIMEOUT_S):
         signal.signal(signal.SIGALRM, previous)
 
 
+def accepted(target: str, label: str, call, stats: Stats) -> bool:
+    """Run one input under the time limit: count a refusal, record a hang or a crash; True if accepted."""
+    try:
+        with time_limit():
+            call()
+    except AshitaError:
+        stats.outcomes[(target, "refused")] += 1
+        return False
+    except Hang:
+        stats.fail(target, f"hang on {label}")
+        return False
+    except Exception as exc:  # a traceback for the user
+        stats.fail(target, f"{type(exc).__name__}: {exc!s:.200} on {label}")
+        return False
+    return True
+
+
 # ----------------------------------------------------------------------------- base documents
 
 
@@ -619,17 +636,7 @@ def check_loader(fmt: str, label: str, text: str, invalid: bool, stats: Stats = 
     target = f"{fmt} loader"
     stats.inputs[target] += 1
     with tempfile.TemporaryDirectory() as tmp:
-        try:
-            with time_limit():
-                load_document(fmt, text, Path(tmp))
-        except AshitaError:
-            stats.outcomes[(target, "refused")] += 1
-            return
-        except Hang:
-            stats.fail(target, f"hang on {label}")
-            return
-        except Exception as exc:  # a traceback for the user
-            stats.fail(target, f"{type(exc).__name__}: {exc!s:.200} on {label}")
+        if not accepted(target, label, lambda: load_document(fmt, text, Path(tmp)), stats):
             return
     if invalid:
         stats.fail(target, f"accepted invalid input ({label})")
@@ -699,17 +706,7 @@ def check_features(label: str, data: bytes, invalid: bool = True, stats: Stats =
 
     with tempfile.TemporaryDirectory() as tmp:
         scene = _scene_dir(Path(tmp), None, data)
-        try:
-            with time_limit():
-                load_scene(scene)
-        except AshitaError:
-            stats.outcomes[(target, "refused")] += 1
-            return
-        except Hang:
-            stats.fail(target, f"hang on {label}")
-            return
-        except Exception as exc:
-            stats.fail(target, f"{type(exc).__name__}: {exc!s:.200} on {label}")
+        if not accepted(target, label, lambda: load_scene(scene), stats):
             return
     if invalid:
         stats.fail(target, f"accepted invalid features ({label})")
@@ -771,23 +768,17 @@ def check_conceptgraphs(
         limit = cg.MAX_MAP_BYTES
         cg.MAX_MAP_BYTES = 1 << 20  # the bomb case: a small cap, so the run stays fast
         try:
-            with time_limit():
-                imported = cg.read_conceptgraphs_map(path)
-                to_primitives(imported, config)
-        except AshitaError:
-            stats.outcomes[(target, "refused")] += 1
-            return
-        except Hang:
-            stats.fail(target, f"hang on {label}")
-            return
-        except Exception as exc:
-            stats.fail(target, f"{type(exc).__name__}: {exc!s:.200} on {label}")
-            return
+            ok = accepted(
+                target,
+                label,
+                lambda: to_primitives(cg.read_conceptgraphs_map(path), config),
+                stats,
+            )
         finally:
             cg.MAX_MAP_BYTES = limit
-    if Path("/tmp/ashita-fuzz-pwned").exists():
+    if Path("/tmp/ashita-fuzz-pwned").exists():  # checked whether the map was refused or not
         stats.fail(target, "a pickle ran code")
-    if invalid:
+    if ok and invalid:
         stats.fail(target, f"accepted an invalid map ({label})")
 
 

@@ -67,39 +67,24 @@ class BenchReport:
     meta: dict[str, Any]
 
     def to_json(self) -> dict[str, Any]:
+        def scored(field: str) -> list[dict[str, Any]]:
+            return [
+                {
+                    "setting": r.setting,
+                    "method": r.method,
+                    "cases": r.cases,
+                    **getattr(r, field).to_json(),
+                }
+                for r in self.rows
+                if getattr(r, field) is not None
+            ]
+
         return {
             "format": REPORT_FORMAT,
             **self.meta,
-            "grounding": [
-                {
-                    "setting": r.setting,
-                    "method": r.method,
-                    "cases": r.cases,
-                    **r.grounding.to_json(),
-                }
-                for r in self.rows
-                if r.grounding is not None
-            ],
-            "task_analysis": [
-                {
-                    "setting": r.setting,
-                    "method": r.method,
-                    "cases": r.cases,
-                    **r.task_analysis.to_json(),
-                }
-                for r in self.rows
-                if r.task_analysis is not None
-            ],
-            "task_analysis_target": [
-                {
-                    "setting": r.setting,
-                    "method": r.method,
-                    "cases": r.cases,
-                    **r.task_analysis_target.to_json(),
-                }
-                for r in self.rows
-                if r.task_analysis_target is not None
-            ],
+            "grounding": scored("grounding"),
+            "task_analysis": scored("task_analysis"),
+            "task_analysis_target": scored("task_analysis_target"),
             "calibration": [
                 {"setting": r.setting, "method": r.method, **calibration_summary(r.calibration)}
                 for r in self.rows
