@@ -151,3 +151,12 @@ def test_word_bank_labels_a_scene_once_and_context_grounding_uses_the_pipelines_
     assert not built  # nothing rebuilt a bank: context grounding used the pipeline's
     whole_scene = [c for c in calls if c[1] == 1 and c[2] == len(prims)]
     assert len(whole_scene) == 1  # the scene was labelled once for all rounds
+
+
+def test_null_entity_ids_by_id_alone():
+    from ashita.data import is_null_entity_id
+
+    ids = tiny().with_null_task().null_entity_ids()
+    assert ids and all(is_null_entity_id(e) for e in ids)
+    assert not any(is_null_entity_id(e) for e in tiny().entity_names())
+    assert not is_null_entity_id(None) and not is_null_entity_id("nullify")

@@ -22,6 +22,7 @@ from ashita.hierarchy.scene_update import (
     scene_hierarchy_update,
 )
 from ashita.hierarchy.spatial import spatial_likelihood, spatial_relevance
+from ashita.hierarchy.top_down import build_nodes, merge_overlapping
 from scene_fixtures import dinner_and_bathroom, kitchen_bathroom
 
 PAPER = SceneUpdateConfig(grounding=GroundingStrategy.PAPER)
@@ -83,12 +84,11 @@ def test_generic_detections_end_in_the_null_task_and_are_pruned(encoder):
     result = scene_hierarchy_update(prims, dinner_and_bathroom(), encoder, config)
     # They reach the null items bottom-up ...
     index = EntityIndex.build(dinner_and_bathroom())
-    null_rows = [
-        k for k, n in enumerate(result.nodes) if n.level == 1 and index.is_null_item()[n.label]
-    ]
-    assert null_rows, "generic primitives should form null-item nodes"
+    built = build_nodes(result.bottom_up)
+    null_keys = [k for k, n in built.items() if n.level == 1 and index.is_null_item()[n.label]]
+    assert null_keys, "generic primitives should form null-item nodes"
     # ... and no null node survives top-down pruning.
-    assert all(not result.nodes[k].alive for k in null_rows)
+    assert not set(null_keys) & set(result.nodes)
     entities = {n.entity for n in result.graph.nodes if n.layer != Layer.PRIMITIVES}
     assert not {e for e in entities if e and e.startswith("null")}
     graph_prims = {
@@ -134,12 +134,14 @@ def test_top_down_keeps_the_most_confident_node_per_entity(encoder):
         )
     )
     result = scene_hierarchy_update(prims, hierarchy, encoder, PAPER)
-    item_nodes = [n for n in result.nodes if n.level == 1 and n.label == 0]
-    alive = [n for n in item_nodes if n.alive]
-    assert len(alive) == 1
+    # the towel's item nodes as they compete (after the merge of overlapping parts)
+    merged = merge_overlapping(build_nodes(result.bottom_up), prims, result.bottom_up.kept_rows)
+    item_keys = [k for k, n in merged.items() if n.level == 1 and n.label == 0]
+    kept = [k for k in item_keys if k in result.nodes]
+    assert len(kept) == 1
     marg = result.bottom_up.p_x @ result.bottom_up.p_t_given_x[0]
-    conf = [n.p_t[0] * n.mass / marg[0] for n in item_nodes]
-    assert alive[0] is item_nodes[int(np.argmax(conf))]
+    conf = [merged[k].p_t[0] * merged[k].mass / marg[0] for k in item_keys]
+    assert kept[0] == item_keys[int(np.argmax(conf))]
     assert result.groundings["t.s0.i0"].confidence == pytest.approx(max(conf))
     # The twin towel that lost is reported as pruned for the subtask (refinement input).
     assert result.pruned_by_subtask["t.s0"]

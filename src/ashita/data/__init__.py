@@ -10,6 +10,7 @@ from ashita.data.hierarchy import (
     Subtask,
     Task,
     TaskHierarchy,
+    is_null_entity_id,
     load_hierarchy,
     save_hierarchy,
 )
@@ -30,6 +31,7 @@ __all__ = [
     "Subtask",
     "Task",
     "TaskHierarchy",
+    "is_null_entity_id",
     "load_hierarchy",
     "load_scene",
     "load_scene_graph",

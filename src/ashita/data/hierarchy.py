@@ -362,8 +362,7 @@ class TaskHierarchy:
         tasks = []
         for t in obj["tasks"]:
             task_id = str(t.get("id", "")) if isinstance(t, dict) else ""
-            reserved = task_id == NULL_TASK_ID or task_id.startswith(NULL_TASK_ID + ".")
-            if reserved and not _is_null_task(t):
+            if is_null_entity_id(task_id) and not _is_null_task(t):
                 raise FormatError(f"{path}: task id '{task_id}' is reserved for the null task")
         for ti, t in enumerate(obj["tasks"]):
             require(isinstance(t, dict), path, f"tasks[{ti}] must be an object")
@@ -445,6 +444,15 @@ def _item_json(item: Item) -> dict[str, Any]:
     if item.absent is not None:
         obj["absent"] = item.absent.to_json()
     return obj
+
+
+def is_null_entity_id(entity_id: str | None) -> bool:
+    """Whether an id is the null task's or one under it ("null", "null.s0", "null.s0.i1"): the ids
+    `with_null_task` gives and the hierarchy format reserves. Needs no hierarchy (a scene graph
+    alone names them); `TaskHierarchy.null_entity_ids` lists those a hierarchy holds."""
+    return entity_id is not None and (
+        entity_id == NULL_TASK_ID or entity_id.startswith(NULL_TASK_ID + ".")
+    )
 
 
 def _is_null_task(obj: dict) -> bool:

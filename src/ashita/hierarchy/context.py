@@ -19,7 +19,7 @@ from ashita.data import PrimitiveSet
 from ashita.hierarchy.bottom_up import BottomUp
 from ashita.hierarchy.entities import EntityIndex
 from ashita.hierarchy.references import Reference
-from ashita.hierarchy.top_down import Node
+from ashita.hierarchy.top_down import Node, NodeTable
 from ashita.text.vocab import normalise_name as name_key
 
 
@@ -519,7 +519,7 @@ def relational_choice(options, unary, positions, prims, index, references, landm
     )
 
 
-def context_nodes(index: EntityIndex, bu: BottomUp, choice: ContextChoice) -> list[Node]:
+def context_nodes(index: EntityIndex, bu: BottomUp, choice: ContextChoice) -> NodeTable:
     """Scene-graph nodes of the context choice: item -> own subtask -> own task, consistent labels."""
     position_of = {int(r): k for k, r in enumerate(bu.kept_rows.tolist())}
     nodes: list[Node] = []
@@ -534,8 +534,8 @@ def context_nodes(index: EntityIndex, bu: BottomUp, choice: ContextChoice) -> li
                 label=j,
                 mass=0.0,
                 p_t=np.zeros(len(index.item_ids)),
-                children=[position_of[r] for r in rows],
-                primitives=sorted(rows),
+                children=tuple(position_of[r] for r in rows),
+                primitives=tuple(sorted(rows)),
                 fixed_confidence=choice.confidence[item_id],
             )
         )
@@ -548,22 +548,21 @@ def context_nodes(index: EntityIndex, bu: BottomUp, choice: ContextChoice) -> li
     ):
         above: dict[int, list[int]] = {}
         for label, children in sorted(children_of.items()):
+            key = len(nodes)
             nodes.append(
                 Node(
                     level=level,
                     label=label,
                     mass=0.0,
                     p_t=np.zeros(n_labels),
-                    children=children,
+                    children=tuple(children),
+                    primitives=tuple(sorted(p for c in children for p in nodes[c].primitives)),
                     fixed_confidence=float(np.mean([nodes[c].fixed_confidence for c in children])),
                 )
             )
             for c in children:
-                nodes[c].parent = len(nodes) - 1
+                nodes[c] = replace(nodes[c], parent=key)
             if owner is not None:
-                above.setdefault(int(owner[label]), []).append(len(nodes) - 1)
+                above.setdefault(int(owner[label]), []).append(key)
         children_of = above
-    for node in nodes:
-        if node.level > 1:
-            node.primitives = sorted(p for c in node.children for p in nodes[c].primitives)
-    return nodes
+    return NodeTable(enumerate(nodes))

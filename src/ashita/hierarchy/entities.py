@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ashita.data import NULL_TASK_ID, TaskHierarchy
+from ashita.data import NULL_TASK_ID, Layer, TaskHierarchy
 
 
 @dataclass(frozen=True)
@@ -68,11 +68,11 @@ class EntityIndex:
         return self.item_task == self.null_task
 
     def null_rows(self) -> dict[int, set[int]]:
-        """Level (1 items, 2 subtasks, 3 tasks) -> the rows of that level under the null task."""
+        """Level (`Layer`: items, subtasks, tasks) -> the rows of that level under the null task."""
         return {
-            3: {self.null_task},
-            2: set(np.flatnonzero(self.subtask_task == self.null_task).tolist()),
-            1: set(np.flatnonzero(self.is_null_item()).tolist()),
+            Layer.TASKS: {self.null_task},
+            Layer.SUBTASKS: set(np.flatnonzero(self.subtask_task == self.null_task).tolist()),
+            Layer.ITEMS: set(np.flatnonzero(self.is_null_item()).tolist()),
         }
 
     def chain(self) -> list[np.ndarray]:
@@ -84,4 +84,10 @@ class EntityIndex:
         return [item_to_subtask, subtask_to_task]
 
     def level_ids(self, level: int) -> tuple[str, ...]:
-        return (self.item_ids, self.subtask_ids, self.task_ids)[level - 1]
+        """The entity ids of one level (`Layer`: items, subtasks, tasks), in row order."""
+        ids = {
+            Layer.ITEMS: self.item_ids,
+            Layer.SUBTASKS: self.subtask_ids,
+            Layer.TASKS: self.task_ids,
+        }
+        return ids[Layer(level)]

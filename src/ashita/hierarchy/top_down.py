@@ -1,9 +1,14 @@
-"""Scene-graph nodes from the bottom-up H-IB result, and top-down pruning (docs/method.md, section 4)."""
+"""Scene-graph nodes from the bottom-up H-IB result, and top-down pruning (docs/method.md, section 4).
+
+Every step is a pure function from one `NodeTable` to a new one: frozen `Node`s, pruned nodes simply
+absent. A node's `level` k is H-IB level k and scene-graph layer `Layer(k)`; the steps loop over
+`table.levels()`, so they work for any number of levels.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy import sparse
@@ -14,23 +19,118 @@ from ashita.hierarchy.bottom_up import BottomUp
 from ashita.hierarchy.entities import EntityIndex
 
 
-@dataclass
+@dataclass(frozen=True, eq=False)
 class Node:
-    """A scene-graph node during construction; `children` are primitive rows (level 1) or node keys.
+    """One scene-graph node before it becomes a `SceneNode` (immutable; `p_t` is read-only).
 
-    `level` k is H-IB level k and scene-graph layer `Layer(k)` (1 items, 2 subtasks, 3 tasks); the
-    functions below work for any number of levels (`top_level`).
+    `children` are kept-primitive positions (level 1: rows of `BottomUp.kept_rows`) or node keys of
+    the level below; `primitives` are the scene rows of the node's descendant primitives.
     """
 
     level: int
     label: int
     mass: float
     p_t: np.ndarray
-    children: list[int]
+    children: tuple[int, ...]
     parent: int | None = None
-    alive: bool = True
-    primitives: list[int] = field(default_factory=list)  # scene rows of descendant primitives
-    fixed_confidence: float | None = None  # set by context grounding instead of p(s | t)
+    primitives: tuple[int, ...] = ()
+    fixed_confidence: float | None = None
+    """Set by context grounding instead of p(s | t)."""
+
+    def __post_init__(self) -> None:
+        p_t = np.asarray(self.p_t)
+        if p_t.flags.writeable:
+            p_t = p_t.copy()
+            p_t.flags.writeable = False
+        object.__setattr__(self, "p_t", p_t)
+        object.__setattr__(self, "children", tuple(self.children))
+        object.__setattr__(self, "primitives", tuple(self.primitives))
+
+
+class NodeTable(Mapping[int, Node]):
+    """An immutable table of nodes by key (ascending); a pruned node is absent, the others keep the
+    keys they were built with (the scene graph's node ids derive from them)."""
+
+    __slots__ = ("_nodes",)
+
+    def __init__(self, nodes: Mapping[int, Node] | Iterable[tuple[int, Node]] = ()) -> None:
+        items = nodes.items() if isinstance(nodes, Mapping) else nodes
+        self._nodes: dict[int, Node] = dict(sorted(items, key=lambda kv: kv[0]))
+
+    def __getitem__(self, key: int) -> Node:
+        return self._nodes[key]
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self._nodes)
+
+    def __len__(self) -> int:
+        return len(self._nodes)
+
+    def __repr__(self) -> str:
+        return f"NodeTable({len(self)} nodes, levels {list(self.levels())})"
+
+    def top_level(self) -> int:
+        """The highest level among the nodes (3 for items, subtasks, tasks; 0 without nodes)."""
+        return max((n.level for n in self._nodes.values()), default=0)
+
+    def levels(self) -> range:
+        """1, 2, ..., top_level()."""
+        return range(1, self.top_level() + 1)
+
+    def at_level(self, level: int) -> list[int]:
+        """Keys of the nodes of one level, ascending."""
+        return [k for k, n in self._nodes.items() if n.level == level]
+
+    def descendants(self, keys: Iterable[int]) -> set[int]:
+        """`keys` and every node below them (level-1 children are primitives, not nodes)."""
+        found: set[int] = set()
+        stack = [k for k in keys if k in self._nodes]
+        while stack:
+            k = stack.pop()
+            if k in found:
+                continue
+            found.add(k)
+            node = self._nodes[k]
+            if node.level > 1:
+                stack.extend(c for c in node.children if c in self._nodes)
+        return found
+
+    def without(self, keys: Iterable[int]) -> NodeTable:
+        """A new table without `keys` and their descendants; the others' child lists and the
+        primitives of higher levels follow. Nodes left without children stay: `prune_primitives`
+        removes them at the end, as the paper's order does."""
+        gone = self.descendants(keys)
+        if not gone:
+            return self
+        work = {k: n for k, n in self._nodes.items() if k not in gone}
+        for k, n in work.items():
+            if n.level > 1 and any(c not in work for c in n.children):
+                work[k] = replace(n, children=tuple(c for c in n.children if c in work))
+        return NodeTable(_with_primitives(work, None))
+
+
+def top_level(nodes: Mapping[int, Node]) -> int:
+    """The highest level among the nodes (3 for items, subtasks, tasks; 0 without nodes)."""
+    return max((n.level for n in nodes.values()), default=0)
+
+
+def _with_primitives(work: dict[int, Node], kept_rows: np.ndarray | None) -> dict[int, Node]:
+    """`work` with every node's `primitives` recomputed from its children, level by level (level 1
+    from `kept_rows`; None leaves level 1 as it is)."""
+    for level in range(1, top_level(work) + 1):
+        if level == 1 and kept_rows is None:
+            continue
+        for k, node in work.items():
+            if node.level != level:
+                continue
+            if level == 1:
+                assert kept_rows is not None
+                prims = tuple(sorted(int(kept_rows[c]) for c in node.children))
+            else:
+                prims = tuple(sorted(p for c in node.children for p in work[c].primitives))
+            if prims != node.primitives:
+                work[k] = replace(node, primitives=prims)
+    return work
 
 
 @dataclass(frozen=True)
@@ -42,57 +142,41 @@ class SceneHierarchy:
     pruned_by_subtask: dict[str, tuple[int, ...]]
     """Per subtask id: primitive ids bottom-up assigned to it that top-down pruning removed."""
     bottom_up: BottomUp
-    nodes: tuple[Node, ...]
+    nodes: NodeTable
+    """The nodes the graph was made of (after top-down pruning; `build_nodes(bottom_up)` gives
+    the table before it)."""
 
 
-def build_nodes(bu: BottomUp) -> list[Node]:
+def build_nodes(bu: BottomUp) -> NodeTable:
     """One node per used active cluster of each level; edges by argmax (docs/method.md, section 4, step 4)."""
-    nodes: list[Node] = []
-    members: list[int] = list(
-        range(bu.kept_rows.shape[0])
-    )  # level 0 members: kept primitive positions
+    fields: list[dict] = []  # the nodes' fields, keyed by position, frozen at the end
     member_key: dict[int, int] = {
-        m: m for m in members
-    }  # active member index -> node key (level 0: row)
+        m: m for m in range(bu.kept_rows.shape[0])
+    }  # active member index -> node key (level 0: kept primitive position)
     for level_index, view in enumerate(bu.levels):
         level = level_index + 1
-        assignment = view.assignment
         key_of_cluster: dict[int, int] = {}
         for member, node_key in member_key.items():
-            cluster = int(assignment[member])
+            cluster = int(view.assignment[member])
             if cluster not in key_of_cluster:
-                key_of_cluster[cluster] = len(nodes)
-                nodes.append(
-                    Node(
-                        level=level,
-                        label=int(np.argmax(view.p_t_given_s[cluster])),
-                        mass=float(view.p_s[cluster]),
-                        p_t=view.p_t_given_s[cluster].copy(),
-                        children=[],
-                    )
+                key_of_cluster[cluster] = len(fields)
+                fields.append(
+                    {
+                        "level": level,
+                        "label": int(np.argmax(view.p_t_given_s[cluster])),
+                        "mass": float(view.p_s[cluster]),
+                        "p_t": view.p_t_given_s[cluster].copy(),
+                        "children": [],
+                        "parent": None,
+                    }
                 )
             key = key_of_cluster[cluster]
-            nodes[key].children.append(node_key)
+            fields[key]["children"].append(node_key)
             if level > 1:
-                nodes[node_key].parent = key
-        member_key = {cluster: key for cluster, key in key_of_cluster.items()}
-    _refresh_primitives(nodes, bu.kept_rows)
-    return nodes
-
-
-def top_level(nodes: Sequence[Node]) -> int:
-    """The highest level among the nodes (3 for items, subtasks, tasks; 0 without nodes)."""
-    return max((n.level for n in nodes), default=0)
-
-
-def _refresh_primitives(nodes: list[Node], kept_rows: np.ndarray) -> None:
-    for node in nodes:
-        if node.level == 1:
-            node.primitives = sorted(int(kept_rows[c]) for c in node.children)
-    for level in range(2, top_level(nodes) + 1):
-        for node in nodes:
-            if node.level == level:
-                node.primitives = sorted(p for c in node.children for p in nodes[c].primitives)
+                fields[node_key]["parent"] = key
+        member_key = dict(key_of_cluster)
+    work = {k: Node(**f) for k, f in enumerate(fields)}
+    return NodeTable(_with_primitives(work, bu.kept_rows))
 
 
 def node_box(node: Node, prims: PrimitiveSet) -> tuple[np.ndarray, np.ndarray]:
@@ -124,191 +208,156 @@ def _overlap_groups(labels: np.ndarray, mins: np.ndarray, maxs: np.ndarray) -> n
     return np.asarray([first[c] for c in component.tolist()], dtype=np.int64)
 
 
-def copy_nodes(nodes: Sequence[Node]) -> list[Node]:
-    """A new node table equal to `nodes` (no list or array shared with it)."""
-    return [
-        replace(n, p_t=n.p_t.copy(), children=list(n.children), primitives=list(n.primitives))
-        for n in nodes
-    ]
+def merge_overlapping(nodes: NodeTable, prims: PrimitiveSet, kept_rows: np.ndarray) -> NodeTable:
+    """A new table in which the nodes of one level with the same label whose boxes overlap
+    (transitively) are merged into the first of them, level by level from the items up.
+
+    The merged node's p(t | s) is the mass-weighted mean, its mass the sum; it hangs where the
+    heavier part hung. Nodes without primitives take no part."""
+    for level in nodes.levels():
+        nodes = _merge_level(nodes, level, prims, kept_rows)
+    return nodes
 
 
-def merge_overlapping(
-    nodes: Sequence[Node], prims: PrimitiveSet, kept_rows: np.ndarray
-) -> list[Node]:
-    """A new table: alive nodes of one level with the same label whose boxes overlap (transitively)
-    merged into one. The input is left as it is."""
-    out = copy_nodes(nodes)
-    _merge_overlapping(out, prims, kept_rows)
-    return out
-
-
-def _merge_overlapping(nodes: list[Node], prims: PrimitiveSet, kept_rows: np.ndarray) -> None:
-    top = top_level(nodes)
-    for level in range(1, top + 1):
-        keys = [k for k, n in enumerate(nodes) if n.alive and n.level == level and n.primitives]
-        if len(keys) < 2:
+def _merge_level(
+    nodes: NodeTable, level: int, prims: PrimitiveSet, kept_rows: np.ndarray
+) -> NodeTable:
+    keys = [k for k in nodes.at_level(level) if nodes[k].primitives]
+    if len(keys) < 2:
+        return nodes
+    boxes = [node_box(nodes[k], prims) for k in keys]
+    roots = _overlap_groups(
+        np.asarray([nodes[k].label for k in keys]),
+        np.stack([b[0] for b in boxes]),
+        np.stack([b[1] for b in boxes]),
+    )
+    work = dict(nodes)
+    merged = False
+    for position, k in enumerate(keys):
+        root = keys[int(roots[position])]
+        if root == k:
             continue
-        boxes = [node_box(nodes[k], prims) for k in keys]
-        roots = _overlap_groups(
-            np.asarray([nodes[k].label for k in keys]),
-            np.stack([b[0] for b in boxes]),
-            np.stack([b[1] for b in boxes]),
+        merged = True
+        keep, gone = work[root], work.pop(k)
+        total = keep.mass + gone.mass
+        work[root] = replace(
+            keep,
+            p_t=(keep.p_t * keep.mass + gone.p_t * gone.mass) / total if total > 0 else keep.p_t,
+            # the heavier part decides where the merged node hangs
+            parent=gone.parent if gone.mass > keep.mass else keep.parent,
+            mass=total,
+            children=keep.children + gone.children,
         )
-        for position, k in enumerate(keys):
-            root = keys[int(roots[position])]
-            if root == k:
-                continue
-            keep, gone = nodes[root], nodes[k]
-            total = keep.mass + gone.mass
-            if total > 0:
-                keep.p_t = (keep.p_t * keep.mass + gone.p_t * gone.mass) / total
-            if gone.mass > keep.mass:
-                keep.parent = gone.parent  # the heavier part decides where the merged node hangs
-            keep.mass = total
-            keep.children.extend(gone.children)
-            gone.alive, gone.children = False, []
-            if level > 1:
-                for child in keep.children:
-                    nodes[child].parent = root
-        if level < top:
-            # Parents' child lists follow the (possibly moved) parent pointers, in node order.
-            children: dict[int, list[int]] = {}
-            for k, n in enumerate(nodes):
-                if n.level == level and n.alive and n.parent is not None:
-                    children.setdefault(n.parent, []).append(k)
-            for k, node in enumerate(nodes):
-                if node.level == level + 1:
-                    node.children = children.get(k, [])
-        _refresh_primitives(nodes, kept_rows)
+        if level > 1:
+            for child in gone.children:
+                work[child] = replace(work[child], parent=root)
+    if not merged:
+        return nodes
+    if level < nodes.top_level():
+        # The parents' child lists follow the (possibly moved) parent pointers, in key order.
+        children: dict[int, list[int]] = {}
+        for k, n in work.items():
+            if n.level == level and n.parent is not None:
+                children.setdefault(n.parent, []).append(k)
+        for k, n in work.items():
+            if n.level == level + 1:
+                work[k] = replace(n, children=tuple(children.get(k, ())))
+    return NodeTable(_with_primitives(work, kept_rows))
 
 
-def prune(nodes: list[Node], key: int) -> None:
-    """Prune a node and all its descendants."""
-    stack = [key]
-    while stack:
-        k = stack.pop()
-        nodes[k].alive = False
-        if nodes[k].level > 1:
-            stack.extend(nodes[k].children)
+def prune_null(nodes: NodeTable, null_rows: Mapping[int, set[int]]) -> NodeTable:
+    """A new table without the nodes labelled with a null-task entity, nor their descendants.
+
+    null_rows[level]: the labels of that level under the null task (`EntityIndex.null_rows`)."""
+    return nodes.without(k for k, n in nodes.items() if n.label in null_rows.get(n.level, set()))
+
+
+def keep_most_confident(nodes: NodeTable, marginals: list[np.ndarray]) -> NodeTable:
+    """A new table keeping per entity only its most confident node (and what hangs under it), top
+    level first; ties go to the lower key.
+
+    marginals[k - 1]: p(t_k) of level k (the confidence denominator).
+    """
+    for level in reversed(nodes.levels()):
+        best: dict[int, tuple[float, int]] = {}
+        for k in nodes.at_level(level):
+            node = nodes[k]
+            conf = confidence(node, marginals[level - 1])
+            if node.label not in best or conf > best[node.label][0]:
+                best[node.label] = (conf, k)
+        keep = {k for _, k in best.values()}
+        nodes = nodes.without(k for k in nodes.at_level(level) if k not in keep)
+    return nodes
+
+
+def prune_primitives(
+    nodes: NodeTable, kept_rows: np.ndarray, prims: PrimitiveSet, relevance: np.ndarray
+) -> NodeTable:
+    """A new table in which each item node keeps its most confident primitive (p(x | t) ~ p(t | x))
+    and those whose boxes intersect it; higher nodes left without any primitive are removed."""
+    work = dict(nodes)
+    for k in nodes.at_level(1):
+        node = work[k]
+        rows = np.asarray([int(kept_rows[c]) for c in node.children], dtype=np.int64)
+        best_row = rows[np.argmax(relevance[rows, node.label])]
+        anchor = (prims.mins[best_row], prims.maxs[best_row])
+        children = tuple(
+            c
+            for c, r in zip(node.children, rows, strict=True)
+            if boxes_overlap(anchor, (prims.mins[r], prims.maxs[r]))
+        )
+        work[k] = replace(
+            node, children=children, primitives=tuple(sorted(int(kept_rows[c]) for c in children))
+        )
+    # Level by level upwards: a node keeps the children still present and their primitives; one
+    # left without primitives carries no position and goes.
+    for level in nodes.levels()[1:]:
+        for k in nodes.at_level(level):
+            node = work[k]
+            children = tuple(c for c in node.children if c in work)
+            primitives = tuple(sorted(p for c in children for p in work[c].primitives))
+            if primitives:
+                work[k] = replace(node, children=children, primitives=primitives)
+            else:
+                del work[k]
+    return NodeTable(work)
 
 
 def top_down_prune(
-    nodes: Sequence[Node],
+    nodes: NodeTable,
     index: EntityIndex,
     bu: BottomUp,
     prims: PrimitiveSet,
     relevance: np.ndarray,
-) -> list[Node]:
+) -> NodeTable:
     """docs/method.md, section 4, top-down: merge, null pruning, most-confident per entity, primitive
-    pruning. Returns a new node table; the input is left as it is.
+    pruning, each a new table.
 
     relevance: p(item | primitive) for all N scene primitives (primitive confidences).
     """
-    out = copy_nodes(nodes)
-    _merge_overlapping(out, prims, bu.kept_rows)
-    _prune_null(out, index.null_rows())
-    _keep_most_confident(out, [bu.p_x @ t for t in bu.p_t_given_x])
-    _prune_primitives(out, bu.kept_rows, prims, relevance)
-    return out
-
-
-def prune_null(nodes: Sequence[Node], null_rows: dict[int, set[int]]) -> list[Node]:
-    """A new table with every node (and its descendants) labelled with a null-task entity pruned."""
-    out = copy_nodes(nodes)
-    _prune_null(out, null_rows)
-    return out
-
-
-def _prune_null(nodes: list[Node], null_rows: dict[int, set[int]]) -> None:
-    for k, node in enumerate(nodes):
-        if node.alive and node.label in null_rows.get(node.level, set()):
-            prune(nodes, k)
-
-
-def keep_most_confident(nodes: Sequence[Node], marginals: list[np.ndarray]) -> list[Node]:
-    """A new table keeping per entity only its most confident node, top level first.
-
-    marginals[k - 1]: p(t_k) of level k (the confidence denominator).
-    """
-    out = copy_nodes(nodes)
-    _keep_most_confident(out, marginals)
-    return out
-
-
-def _keep_most_confident(nodes: list[Node], marginals: list[np.ndarray]) -> None:
-    for level in range(top_level(nodes), 0, -1):
-        best: dict[int, tuple[float, int]] = {}
-        for k, node in enumerate(nodes):
-            if node.alive and node.level == level:
-                conf = confidence(node, marginals[level - 1])
-                if node.label not in best or conf > best[node.label][0]:
-                    best[node.label] = (conf, k)
-        keep = {k for _, k in best.values()}
-        for k, node in enumerate(nodes):
-            if node.alive and node.level == level and k not in keep:
-                prune(nodes, k)
-
-
-def prune_primitives(
-    nodes: Sequence[Node], kept_rows: np.ndarray, prims: PrimitiveSet, relevance: np.ndarray
-) -> list[Node]:
-    """A new table in which each item node keeps its most confident primitive (p(x | t) ~ p(t | x))
-    and those whose boxes intersect it; nodes left without primitives are pruned."""
-    out = copy_nodes(nodes)
-    _prune_primitives(out, kept_rows, prims, relevance)
-    return out
-
-
-def _prune_primitives(
-    nodes: list[Node], kept_rows: np.ndarray, prims: PrimitiveSet, relevance: np.ndarray
-) -> None:
-    for node in nodes:
-        if not (node.alive and node.level == 1):
-            continue
-        rows = np.asarray([int(kept_rows[c]) for c in node.children], dtype=np.int64)
-        best_row = rows[np.argmax(relevance[rows, node.label])]
-        anchor = (prims.mins[best_row], prims.maxs[best_row])
-        node.children = [
-            c
-            for c, r in zip(node.children, rows, strict=True)
-            if boxes_overlap(anchor, (prims.mins[r], prims.maxs[r]))
-        ]
-    _drop_dead_children(nodes)
-    _refresh_primitives(nodes, kept_rows)
-    # Nodes left without primitives carry no position: prune them.
-    for level in range(2, top_level(nodes) + 1):
-        for node in nodes:
-            if node.alive and node.level == level and not node.primitives:
-                node.alive = False
-
-
-def _drop_dead_children(nodes: list[Node]) -> None:
-    for node in nodes:
-        if node.level > 1:
-            node.children = [c for c in node.children if nodes[c].alive]
-    for level in range(2, top_level(nodes) + 1):
-        for node in nodes:
-            if node.level == level and node.alive and not node.children:
-                node.alive = False
+    nodes = merge_overlapping(nodes, prims, bu.kept_rows)
+    nodes = prune_null(nodes, index.null_rows())
+    nodes = keep_most_confident(nodes, [bu.p_x @ t for t in bu.p_t_given_x])
+    return prune_primitives(nodes, bu.kept_rows, prims, relevance)
 
 
 def assemble(
-    nodes: list[Node],
+    nodes: NodeTable,
     index: EntityIndex,
     bu: BottomUp,
     prims: PrimitiveSet,
 ) -> SceneHierarchy:
     """The scene graph, one grounding per entity (its most confident node) and the pruned primitives."""
     marginals = [bu.p_x @ t for t in bu.p_t_given_x]
-    alive = [k for k, n in enumerate(nodes) if n.alive and n.primitives]
-    geometry = {k: _node_geometry(nodes[k], prims) for k in alive}
+    placed = [k for k, n in nodes.items() if n.primitives]
+    geometry = {k: _node_geometry(nodes[k], prims) for k in placed}
     null_entities = _null_entities(index)
     return SceneHierarchy(
-        graph=scene_graph_of(nodes, alive, geometry, index, marginals, prims),
-        groundings=groundings_of(nodes, alive, geometry, index, marginals, prims, null_entities),
-        pruned_by_subtask=pruned_by_subtask(nodes, alive, index, bu, prims, null_entities),
+        graph=scene_graph_of(nodes, placed, geometry, index, marginals, prims),
+        groundings=groundings_of(nodes, placed, geometry, index, marginals, prims, null_entities),
+        pruned_by_subtask=pruned_by_subtask(nodes, placed, index, bu, prims, null_entities),
         bottom_up=bu,
-        nodes=tuple(nodes),
+        nodes=nodes,
     )
 
 
@@ -320,18 +369,19 @@ def _node_geometry(node: Node, prims: PrimitiveSet) -> tuple[np.ndarray, np.ndar
 
 
 def scene_graph_of(
-    nodes: list[Node],
-    alive: list[int],
+    nodes: NodeTable,
+    placed: list[int],
     geometry: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]],
     index: EntityIndex,
     marginals: list[np.ndarray],
     prims: PrimitiveSet,
 ) -> SceneGraph:
-    """Every primitive plus the alive nodes, each hanging under its alive parent."""
+    """Every primitive plus the `placed` nodes (those with primitives), each under its parent if that
+    is one of them."""
     names = _entity_names(index)
-    node_id = {k: f"{Layer(nodes[k].level).prefix}{k}" for k in alive}
+    node_id = {k: f"{Layer(nodes[k].level).prefix}{k}" for k in placed}
     primitive_parent: dict[int, str] = {}
-    for k in alive:
+    for k in placed:
         if nodes[k].level == 1:
             for row in nodes[k].primitives:
                 primitive_parent[row] = node_id[k]
@@ -350,7 +400,7 @@ def scene_graph_of(
                 primitive_id=int(prims.ids[row]),
             )
         )
-    for k in alive:
+    for k in placed:
         node = nodes[k]
         entity = index.level_ids(node.level)[node.label]
         center, lo, hi = geometry[k]
@@ -363,30 +413,28 @@ def scene_graph_of(
                 extent=tuple((hi - lo).tolist()),
                 confidence=confidence(node, marginals[node.level - 1]),
                 entity=entity,
-                parent=node_id.get(node.parent)
-                if node.parent is not None and nodes[node.parent].alive
-                else None,
+                parent=None if node.parent is None else node_id.get(node.parent),
             )
         )
     return SceneGraph(nodes=tuple(graph_nodes), scene=prims.name, encoder=prims.encoder)
 
 
 def groundings_of(
-    nodes: list[Node],
-    alive: list[int],
+    nodes: NodeTable,
+    placed: list[int],
     geometry: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]],
     index: EntityIndex,
     marginals: list[np.ndarray],
     prims: PrimitiveSet,
     null_entities: frozenset[str],
 ) -> dict[str, Grounding]:
-    """Per entity (null task excluded) the grounding of its most confident alive node.
+    """Per entity (null task excluded) the grounding of its most confident placed node.
 
     Radius (docs/method.md, section 5): an item's is the norm of its box; a subtask's or task's the
     distance to the nearest other node of its level (the box norm when it has none).
     """
     best: dict[str, tuple[float, int]] = {}
-    for k in alive:
+    for k in placed:
         node = nodes[k]
         entity = index.level_ids(node.level)[node.label]
         if entity in null_entities:
@@ -402,7 +450,7 @@ def groundings_of(
         if node.level == 1:
             radius = float(np.linalg.norm(extent))
         else:
-            others = [geometry[j][0] for j in alive if j != k and nodes[j].level == node.level]
+            others = [geometry[j][0] for j in placed if j != k and nodes[j].level == node.level]
             radius = (
                 float(min(np.linalg.norm(center - o) for o in others))
                 if others
@@ -419,8 +467,8 @@ def groundings_of(
 
 
 def pruned_by_subtask(
-    nodes: list[Node],
-    alive: list[int],
+    nodes: NodeTable,
+    placed: list[int],
     index: EntityIndex,
     bu: BottomUp,
     prims: PrimitiveSet,
@@ -428,7 +476,7 @@ def pruned_by_subtask(
 ) -> dict[str, tuple[int, ...]]:
     """Per subtask: primitive ids that the bottom-up chain primitive -> item -> subtask gave it and
     that are not kept at the end (the word generator's input, docs/method.md, section 5)."""
-    kept_final = {r for k in alive if nodes[k].level == 1 for r in nodes[k].primitives}
+    kept_final = {r for k in placed if nodes[k].level == 1 for r in nodes[k].primitives}
     item_cluster = bu.levels[0].assignment
     subtask_cluster = bu.levels[1].assignment[item_cluster]
     subtask_label = np.argmax(bu.levels[1].p_t_given_s[subtask_cluster], axis=1)

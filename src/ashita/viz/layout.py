@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ashita.data import NULL_TASK_ID, Layer, PrimitiveSet, SceneGraph, TaskHierarchy
+from ashita.data import Layer, PrimitiveSet, SceneGraph, TaskHierarchy, is_null_entity_id
 
 #: Layers drawn above the scene, bottom to top; each sits one gap higher than the one below.
 STACKED_LAYERS = (Layer.ITEMS, Layer.SUBTASKS, Layer.TASKS)
@@ -74,20 +74,8 @@ class ViewLayout:
         return out
 
 
-def null_entities(hierarchy: TaskHierarchy | None) -> set[str]:
-    """Ids of the null task and everything under it."""
-    found = {NULL_TASK_ID}
-    if hierarchy is not None:
-        for task in hierarchy.tasks:
-            if task.id == NULL_TASK_ID:
-                for sub in task.subtasks:
-                    found.add(sub.id)
-                    found.update(item.id for item in sub.items)
-    return found
-
-
-def _is_null(entity: str | None, nulls: set[str]) -> bool:
-    return entity is not None and (entity in nulls or entity.startswith(NULL_TASK_ID + "."))
+def _is_null(entity: str | None, nulls: frozenset[str]) -> bool:
+    return entity is not None and (entity in nulls or is_null_entity_id(entity))
 
 
 def layout_scene(
@@ -97,7 +85,7 @@ def layout_scene(
     config: LayoutConfig = DEFAULT_LAYOUT,
 ) -> ViewLayout:
     """Place the nodes of `graph` (and the unused primitives of `primitives`) for drawing."""
-    nulls = null_entities(hierarchy)
+    nulls = hierarchy.null_entity_ids() if hierarchy is not None else frozenset()
     omitted = {n.id for n in graph.nodes if _is_null(n.entity, nulls)}
     # primitives hanging under an omitted item leave the graph with it
     omitted |= {n.id for n in graph.nodes if n.layer == Layer.PRIMITIVES and n.parent in omitted}

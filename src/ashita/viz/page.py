@@ -8,9 +8,9 @@ import os
 from importlib import resources
 from typing import Any
 
-from ashita.data import Layer, PrimitiveSet, SceneGraph, TaskHierarchy
+from ashita.data import Layer, PrimitiveSet, SceneGraph, TaskHierarchy, is_null_entity_id
 from ashita.data.io import atomic_write_text
-from ashita.viz.layout import DEFAULT_LAYOUT, LayoutConfig, ViewLayout, layout_scene, null_entities
+from ashita.viz.layout import DEFAULT_LAYOUT, LayoutConfig, ViewLayout, layout_scene
 
 VIEWER_FORMAT = "ashita.viewer/1"
 
@@ -85,7 +85,6 @@ def _item_entry(entry: Any, item: Any) -> dict[str, Any]:
 def hierarchy_tree(hierarchy: TaskHierarchy, layout: ViewLayout) -> list[dict[str, Any]]:
     """Task -> subtasks -> items of the hierarchy (null task left out), each with its drawn nodes."""
     nodes = _nodes_by_entity(layout)
-    nulls = null_entities(hierarchy)
 
     def entry(kind: str, entity_id: str, text: str, grounding: Any, kids: list) -> dict[str, Any]:
         return {
@@ -116,7 +115,7 @@ def hierarchy_tree(hierarchy: TaskHierarchy, layout: ViewLayout) -> list[dict[st
             ],
         )
         for task in hierarchy.tasks
-        if task.id not in nulls
+        if not is_null_entity_id(task.id)
     ]
 
 
