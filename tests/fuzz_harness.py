@@ -836,6 +836,7 @@ COMMAND_OPTIONS: dict[str, dict[str, tuple[list[str], list[str]]]] = {
         "--width": (["160"], ["0", "7", "641", "x", "-160"]),
         "--height": (["120"], ["0", "481", "x"]),
         "--spin-frames": (["16"], ["0", "-1", "361", "x"]),
+        "--up-spin-frames": (["0", "8"], ["-1", "361", "x"]),
         "--drift": (["0", "0.01"], [*BAD_FLOATS, "-1", "11"]),
     },
     "view": {

@@ -111,6 +111,13 @@ def _add_rgbd_arguments(parser: argparse.ArgumentParser) -> None:
         default="gt",
         help="segmenter of the rgbd setting (default gt masks)",
     )
+    parser.add_argument(
+        "--rgbd-survey",
+        choices=["open", "closed"],
+        default="open",
+        help="open (default): the survey opens containers, so objects in cabinets, showers and "
+        "shelves are seen; closed: solid boxes, their contents are never in view",
+    )
 
 
 def _rgbd_config(args: argparse.Namespace, out: Path):
@@ -124,6 +131,7 @@ def _rgbd_config(args: argparse.Namespace, out: Path):
     return RGBDConfig(
         max_houses=args.rgbd_houses,
         segmenter=args.rgbd_segmenter,
+        survey=args.rgbd_survey,
         cache_dir=cache_dir_default(out),
     )
 
@@ -139,17 +147,19 @@ def _rgbd_cases(args: argparse.Namespace, config) -> list:
     )
 
 
-def _write_frontend_report(built: list, grid, cases, methods, out: Path, quiet: bool) -> None:
+def _write_frontend_report(
+    built: list, grid, cases, methods, out: Path, args: argparse.Namespace
+) -> None:
     if not built:
         return
     from ashita.data.io import atomic_write_text
     from ashita.eval.rgbd import frontend_markdown, frontend_report
 
-    report = frontend_report(built, grid, cases, methods)
+    report = frontend_report(built, grid, cases, methods, survey=args.rgbd_survey)
     atomic_write_json(out / "frontend.json", report)
     text = frontend_markdown(report)
     atomic_write_text(out / "frontend.md", text)
-    if not quiet:
+    if not args.quiet:
         say(text)
 
 
@@ -228,7 +238,7 @@ def run(args: argparse.Namespace) -> int:
     }
     report = summarise(grid, cases, methods, meta)
     write_report(report, out)
-    _write_frontend_report(built, grid, cases, methods, out, args.quiet)
+    _write_frontend_report(built, grid, cases, methods, out, args)
     atomic_write_json(
         out / "config.json",
         {

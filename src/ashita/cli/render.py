@@ -38,6 +38,20 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "--spin-frames", type=int, default=16, help="frames per full turn at each stop"
     )
     parser.add_argument(
+        "--up-spin-frames",
+        type=int,
+        default=0,
+        metavar="N",
+        help="frames of a second turn at each stop looking up 20 degrees (default 0: none)",
+    )
+    parser.add_argument(
+        "--open-containers",
+        action="store_true",
+        help="survey with containers opened: a box enclosing most of another box (a cabinet "
+        "holding plates, a shower holding shampoo) is drawn without its side facing the nearest "
+        "stop, so its contents are seen (default: solid boxes, contents hidden)",
+    )
+    parser.add_argument(
         "--drift",
         type=float,
         default=0.0,
@@ -54,7 +68,12 @@ def run(args: argparse.Namespace) -> int:
     if not (8 <= args.width <= 640 and 8 <= args.height <= 480):
         raise AshitaError(f"image size {args.width}x{args.height} is outside 8x8 .. 640x480")
     survey = SurveyConfig(
-        width=args.width, height=args.height, spacing=args.spacing, spin_frames=args.spin_frames
+        width=args.width,
+        height=args.height,
+        spacing=args.spacing,
+        spin_frames=args.spin_frames,
+        up_spin_frames=args.up_spin_frames,
+        open_containers=args.open_containers,
     )
     check_out_dir(args.out, RENDER_OUTPUTS)
     prims = load_scene(args.scene_dir)

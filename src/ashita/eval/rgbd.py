@@ -14,6 +14,8 @@ keyed by a digest of the house's boxes and every setting that changes them: the 
 
 Default size (modest, for a shared 2-core machine): 160x120 images, a stop every 2.5 m with a
 16-frame turn (about 300-800 frames per house), the first `max_houses` = 3 houses of the suite.
+The survey opens containers by default (`survey="open"`: a robot that opens cabinet and shower
+doors as it goes); `survey="closed"` renders them solid, so what stands inside is never seen.
 """
 
 from __future__ import annotations
@@ -56,6 +58,9 @@ class RGBDConfig:
     """Frames per full turn at each stop."""
     up_spin_frames: int = 8
     """Frames of a second turn at each stop looking up 20 degrees (ceiling lamps, shelves)."""
+    survey: Literal["open", "closed"] = "open"
+    """open: the survey opens containers (`SurveyConfig.open_containers`: objects in cabinets,
+    showers and shelves are seen); closed: solid boxes, their contents are never in view."""
     drift: float = 0.0
     """Std of the odometry drift per frame written to poses.txt (metres); 0 = exact poses."""
     drift_seed: int = 0
@@ -92,6 +97,8 @@ class RGBDConfig:
             raise AshitaError(f"rgbd association must be box or centroid, got '{self.association}'")
         if self.segmenter not in ("gt", "graph"):
             raise AshitaError(f"rgbd segmenter must be gt or graph, got '{self.segmenter}'")
+        if self.survey not in ("open", "closed"):
+            raise AshitaError(f"rgbd survey must be open or closed, got '{self.survey}'")
 
     def render_json(self) -> dict[str, Any]:
         """The settings that change the rendered frames."""
@@ -104,7 +111,10 @@ class RGBDConfig:
             "drift",
             "drift_seed",
         )
-        return {k: getattr(self, k) for k in keys}
+        out = {k: getattr(self, k) for k in keys}
+        if self.survey != "closed":  # renders of the closed survey keep their earlier cache keys
+            out["survey"] = self.survey
+        return out
 
     def frontend_json(self) -> dict[str, Any]:
         """The settings that change the frontend's output."""
@@ -187,18 +197,19 @@ def _build(
         if cached is not None:
             return cached
     from ashita.frontend.pipeline import run_frontend, write_frontend_output
-    from ashita.frontend.render import PoseNoise
-    from ashita.frontend.synthetic import SurveyConfig, render_survey
+    from ashita.frontend.render import PoseNoise, container_contents
+    from ashita.frontend.synthetic import SurveyConfig, render_survey, survey_world
 
     rgbd_dir = root / "rgbd"
+    survey = SurveyConfig(
+        width=config.width,
+        height=config.height,
+        spacing=config.spacing,
+        spin_frames=config.spin_frames,
+        up_spin_frames=config.up_spin_frames,
+        open_containers=config.survey == "open",
+    )
     if not (rgbd_dir / "poses.txt").is_file():
-        survey = SurveyConfig(
-            width=config.width,
-            height=config.height,
-            spacing=config.spacing,
-            spin_frames=config.spin_frames,
-            up_spin_frames=config.up_spin_frames,
-        )
         noise = (
             PoseNoise(drift_translation=config.drift, seed=config.drift_seed)
             if config.drift > 0
@@ -230,6 +241,14 @@ def _build(
         if k in result.stats
     }
     stats["association_accuracy"] = result.association_accuracy()
+    # what closed furniture hides, and what this survey opened
+    contents = container_contents(gt.mins, gt.maxs)
+    stats["containers"] = sum(bool(inner) for inner in contents)
+    stats["contained_objects"] = len({i for inner in contents for i in inner})
+    labels = gt.labels or ()
+    stats["opened_containers"] = sorted(
+        str(labels[k]) for k in survey_world(gt, survey)[2].tolist()
+    )
     record = {
         "format": RECORD_FORMAT,
         "config": asdict(config) | {"cache_dir": None},
@@ -321,11 +340,16 @@ def build_rgbd_cases(
 
 
 def frontend_report(
-    built: list[tuple[Any, RGBDHouse]], grid: Any, cases: list[Any], methods: list[Any]
+    built: list[tuple[Any, RGBDHouse]],
+    grid: Any,
+    cases: list[Any],
+    methods: list[Any],
+    survey: str = "open",
 ) -> dict[str, Any]:
     """Frontend fidelity per house and in all, and the grounding check: per method, s-acc on the
     frontend scenes beside s-acc on the ground-truth scenes of the same houses (all steps, and the
-    steps whose target the frontend built a primitive for)."""
+    steps whose target the frontend built a primitive for). `survey` (open / closed containers)
+    is recorded with it."""
     from ashita.eval.metrics import score_grounding_case
     from ashita.pipeline import Mode
 
@@ -375,7 +399,12 @@ def frontend_report(
                     "s_acc_gt_seen": counts["gt_seen"] / max(counts["seen_steps"], 1),
                 }
             )
-    return {"houses": houses, "frontend": total.to_json(), "grounding_check": checks}
+    return {
+        "survey": survey,
+        "houses": houses,
+        "frontend": total.to_json(),
+        "grounding_check": checks,
+    }
 
 
 def frontend_markdown(report: dict[str, Any]) -> str:
@@ -387,12 +416,26 @@ def frontend_markdown(report: dict[str, Any]) -> str:
     def pct(value: float | None) -> str:
         return "–" if value is None else f"{100 * value:.1f}"
 
+    def opened(stats: dict[str, Any]) -> str:
+        if "containers" not in stats:
+            return "–"
+        return f"{len(stats.get('opened_containers', []))} of {stats['containers']}"
+
+    survey = report.get("survey", "open")
     lines = [
         "## Frontend (rgbd setting: render -> frontend -> ground)",
         "",
+        (
+            "Survey: containers opened (the robot opens cabinets, showers and shelves as it "
+            "surveys, so their contents are seen); `--rgbd-survey closed` renders them solid."
+            if survey == "open"
+            else "Survey: containers closed (solid boxes: what stands inside cabinets, showers and "
+            "shelves is never in view); `--rgbd-survey open` opens them."
+        ),
+        "",
         "| house | primitives | fragmentation | worst object | coverage | of visible | box IoU "
-        "| centre error (m) | frames/s |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| centre error (m) | frames/s | containers opened |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     rows = [(h["house"], h["frontend"], h["stats"]) for h in report["houses"]]
     rows.append(("all", report["frontend"], {}))
@@ -400,7 +443,8 @@ def frontend_markdown(report: dict[str, Any]) -> str:
         lines.append(
             f"| {house} | {s['primitives']} | {num(s['fragmentation'])} | {s['max_fragments']} "
             f"| {pct(s['coverage'])} | {pct(s['visible_coverage'])} | {num(s['best_iou'])} "
-            f"| {num(s['center_error'], 3)} | {num(stats.get('frames_per_second'), 1)} |"
+            f"| {num(s['center_error'], 3)} | {num(stats.get('frames_per_second'), 1)} "
+            f"| {opened(stats)} |"
         )
     lines += [
         "",

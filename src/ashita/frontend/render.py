@@ -5,6 +5,11 @@ cells, so keypoints repeat across views), Lambert shading per face and optional 
 the z-distance along the camera axis; instance masks hold 1-based object ids (the room shell is 0).
 `render_sequence` writes the RGB-D directory layout of `ashita.frontend.sequence`, optionally with a
 perturbed trajectory (odometry drift and jitter) in poses.txt while rendering from the true one.
+
+Boxes are solid, so whatever stands inside another box (plates in a kitchen cabinet, shampoo in a
+shower) is never seen. `open_containers` models a survey in which the robot opens them: every box
+that encloses most of another box is drawn as a hollow box without its door face (the side facing
+the nearest camera stop), so the camera sees its contents and the inside of its other faces.
 """
 
 from __future__ import annotations
@@ -13,7 +18,7 @@ import colorsys
 import math
 import os
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +31,8 @@ from ashita.frontend.geometry import pixel_rays
 from ashita.frontend.sequence import Intrinsics, write_frame, write_sequence_meta
 
 _MAX_INSTANCES = 65535
+_FACES = ("-x", "+x", "-y", "+y", "-z", "+z")
+"""Face order of `BoxWorld.open_faces`: face 2a is the lower side along axis a, 2a + 1 the upper."""
 _CORNER_BITS = [np.array([(k >> a) & 1 for a in range(3)], dtype=bool) for k in range(8)]
 
 
@@ -46,6 +53,9 @@ class BoxWorld:
     shell_min: np.ndarray | None = None
     """(3,) lower corner of the room shell (floor height in z), or None for no shell."""
     shell_max: np.ndarray | None = None
+    open_faces: np.ndarray | None = None
+    """(B, 6) bool, faces drawn as removed (order -x, +x, -y, +y, -z, +z): a box with an open face
+    is hollow, rays through the opening see what is inside it. None: every box is solid."""
 
     def __post_init__(self) -> None:
         n = self.mins.shape[0]
@@ -61,6 +71,13 @@ class BoxWorld:
             )
         if np.any(self.maxs < self.mins):
             raise AshitaError("a box has a max corner below its min corner")
+        if self.open_faces is not None and (
+            self.open_faces.shape != (n, 6) or self.open_faces.dtype != bool
+        ):
+            raise AshitaError(
+                f"open_faces must be a ({n}, 6) bool array, got {self.open_faces.shape} "
+                f"{self.open_faces.dtype}"
+            )
 
     @property
     def instance_ids(self) -> np.ndarray:
@@ -109,6 +126,87 @@ class BoxWorld:
         return cls.from_boxes(
             prims.centers, prims.extents, [str(lab) for lab in prims.labels], prims.ids, **kwargs
         )
+
+
+def container_contents(
+    mins: np.ndarray, maxs: np.ndarray, min_enclosed: float = 0.5, chunk: int = 256
+) -> list[list[int]]:
+    """For each box, the boxes it contains: those with at least `min_enclosed` of their volume
+    inside it and a smaller volume than it (a plate in a cabinet, a pillow on a couch's seat)."""
+    mins = np.asarray(mins, dtype=np.float64)
+    maxs = np.asarray(maxs, dtype=np.float64)
+    n = mins.shape[0]
+    volume = np.prod(np.maximum(maxs - mins, 0.0), axis=1)
+    contents: list[list[int]] = [[] for _ in range(n)]
+    for start in range(0, n, chunk):
+        stop = min(start + chunk, n)
+        # rows: candidate containers, columns: candidate contents
+        overlap = np.prod(
+            np.clip(
+                np.minimum(maxs[start:stop, None], maxs[None])
+                - np.maximum(mins[start:stop, None], mins[None]),
+                0.0,
+                None,
+            ),
+            axis=2,
+        )
+        inside = (overlap >= min_enclosed * volume[None]) & (volume[None] > 0)
+        inside &= volume[start:stop, None] > volume[None]
+        for row, col in zip(*np.nonzero(inside), strict=True):
+            contents[start + int(row)].append(int(col))
+    return contents
+
+
+def door_faces(mins: np.ndarray, maxs: np.ndarray, viewpoints: np.ndarray) -> np.ndarray:
+    """(B,) index (0..3, the `_FACES` order) of each box's door: of its two broad vertical faces
+    (across its shorter horizontal side, the depth of a cabinet, couch or shelf standing with its
+    back to a wall; all four sides of a square box), the one facing the nearest viewpoint in front
+    of it (a camera stop: the side a robot walks up to and opens).
+
+    viewpoints: (K, 2) or (K, 3) positions (only x, y are used). A box with no viewpoint in front
+    of a candidate side opens the candidate side nearest to a viewpoint."""
+    mins = np.asarray(mins, dtype=np.float64)[:, :2]
+    maxs = np.asarray(maxs, dtype=np.float64)[:, :2]
+    if len(viewpoints) == 0:
+        raise AshitaError("door_faces needs at least one viewpoint")
+    points = np.asarray(viewpoints, dtype=np.float64).reshape(len(viewpoints), -1)[:, :2]
+    center = (mins + maxs) / 2
+    in_front = np.full((len(mins), 4), np.inf)
+    nearest = np.full((len(mins), 4), np.inf)
+    for face in range(4):
+        axis, upper = divmod(face, 2)
+        face_center = center.copy()
+        face_center[:, axis] = maxs[:, axis] if upper else mins[:, axis]
+        offset = points[None] - face_center[:, None]
+        dist = np.linalg.norm(offset, axis=2)
+        ahead = (offset[:, :, axis] > 0) if upper else (offset[:, :, axis] < 0)
+        in_front[:, face] = np.where(ahead, dist, np.inf).min(axis=1)
+        nearest[:, face] = dist.min(axis=1)
+    size = maxs - mins
+    # faces 0, 1 lie across x (broad when the box is shallower in x), faces 2, 3 across y
+    candidate = np.column_stack([size[:, 0] <= size[:, 1]] * 2 + [size[:, 1] <= size[:, 0]] * 2)
+    in_front = np.where(candidate, in_front, np.inf)
+    nearest = np.where(candidate, nearest, np.inf)
+    distances = np.where(np.isfinite(in_front).any(axis=1, keepdims=True), in_front, nearest)
+    return distances.argmin(axis=1)
+
+
+def open_containers(
+    world: BoxWorld, viewpoints: np.ndarray, min_enclosed: float = 0.5
+) -> tuple[BoxWorld, np.ndarray]:
+    """`world` with every container drawn open at its door face (`door_faces` from `viewpoints`),
+    and the (C,) indices of the opened boxes. Boxes already open in `world` stay open."""
+    contents = container_contents(world.mins, world.maxs, min_enclosed)
+    opened = np.array([k for k, inner in enumerate(contents) if inner], dtype=np.int64)
+    faces = (
+        np.zeros((len(world.labels), 6), dtype=bool)
+        if world.open_faces is None
+        else world.open_faces.copy()
+    )
+    if opened.size:
+        doors = door_faces(world.mins[opened], world.maxs[opened], viewpoints)
+        faces[opened, doors] = True
+    return replace(world, open_faces=faces), opened
 
 
 @dataclass(frozen=True)
@@ -195,6 +293,17 @@ class Renderer:
         in_front = (corners @ pose[:3, 2].astype(np.float32) > cfg.near).any(axis=1)
         candidates = np.flatnonzero(in_front)
         lo, hi = lo[candidates], hi[candidates]
+        # Columns of the boxes with an open face (hollow containers), and their faces.
+        hollow = (
+            np.zeros(0, dtype=np.int64)
+            if world.open_faces is None
+            else np.flatnonzero(world.open_faces[candidates].any(axis=1))
+        )
+        hollow_faces = (
+            world.open_faces[candidates[hollow]] if world.open_faces is not None else None
+        )
+        slot = np.full(candidates.size, -1, dtype=np.int64)
+        slot[hollow] = np.arange(hollow.size)
         inverse32 = inverse.astype(np.float32)
         for start in range(0, n_rays if candidates.size else 0, cfg.chunk_rays):
             stop = min(start + cfg.chunk_rays, n_rays)
@@ -207,6 +316,9 @@ class Renderer:
                 np.maximum(t_near, np.minimum(t1, t2), out=t_near)
                 np.minimum(t_far, np.maximum(t1, t2), out=t_far)
             t_near[(t_near > t_far) | (t_near <= cfg.near)] = np.inf
+            exit_axis = None
+            if hollow.size and hollow_faces is not None:
+                exit_axis = self._open_boxes(t_near, t_far, inv, lo, hi, hollow, hollow_faces)
             best = t_near.argmin(axis=1)
             rows = np.arange(stop - start)
             t_best = t_near[rows, best]
@@ -215,6 +327,11 @@ class Renderer:
             hit_box[start:stop] = np.where(found, candidates[best], -1)
             face = np.minimum(inv * lo[best], inv * hi[best])
             axis[start:stop] = face.argmax(axis=1)
+            if exit_axis is not None:
+                # a ray through an opening sees the inside of the face it leaves by
+                k = slot[best]
+                inner_axis = np.where(k >= 0, exit_axis[rows, np.maximum(k, 0)], -1)
+                axis[start:stop] = np.where(inner_axis >= 0, inner_axis, axis[start:stop])
         if world.shell_min is not None:
             t_a = (world.shell_min - origin) * inverse
             t_b = (world.shell_max - origin) * inverse
@@ -242,6 +359,41 @@ class Renderer:
             depth=depth_m.astype(np.float32).reshape(h, w),
             instance=instance.astype(np.int32).reshape(h, w),
         )
+
+    def _open_boxes(
+        self,
+        t_near: np.ndarray,
+        t_far: np.ndarray,
+        inv: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        hollow: np.ndarray,
+        faces: np.ndarray,
+    ) -> np.ndarray:
+        """Hollow boxes (columns `hollow` of the chunk, open `faces` (K, 6)): a ray entering by
+        an open face hits the inside of the face it leaves by (t_far), or nothing when that one
+        is open too. Updates `t_near` in place; returns (R, K) the axis of the inner face hit, -1
+        where the ray hits the box from outside or misses it."""
+        n_rays = t_near.shape[0]
+        t1 = inv[:, :, None] * lo[hollow].T[None]
+        t2 = inv[:, :, None] * hi[hollow].T[None]
+        entry_axis = np.minimum(t1, t2).argmax(axis=1)
+        exit_axis = np.maximum(t1, t2).argmin(axis=1)
+        negative = inv < 0
+        rows = np.arange(n_rays)[:, None]
+        # moving up an axis a ray enters by the lower face (2a) and leaves by the upper (2a + 1)
+        entry_face = 2 * entry_axis + negative[rows, entry_axis]
+        exit_face = 2 * exit_axis + 1 - negative[rows, exit_axis]
+        cols = np.arange(hollow.size)[None, :]
+        entry_open = faces[cols, entry_face]
+        exit_open = faces[cols, exit_face]
+        hit = np.isfinite(t_near[:, hollow])
+        through = hit & entry_open
+        inner = through & ~exit_open & (t_far[:, hollow] > self.config.near)
+        t_near[:, hollow] = np.where(
+            through, np.where(inner, t_far[:, hollow], np.inf), t_near[:, hollow]
+        )
+        return np.where(inner, exit_axis, -1)
 
     def _shade(
         self,

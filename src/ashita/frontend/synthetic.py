@@ -24,6 +24,7 @@ from ashita.frontend.render import (
     RenderConfig,
     default_intrinsics,
     look_around_trajectory,
+    open_containers,
     render_sequence,
     survey_waypoints,
 )
@@ -46,6 +47,10 @@ class SurveyConfig:
     up_spin_frames: int = 0
     """Frames of a second turn at each stop looking up at `up_pitch_deg` (0: none)."""
     up_pitch_deg: float = 20.0
+    open_containers: bool = False
+    """Open the containers (a robot opening doors as it surveys): every box that encloses most of
+    another box is rendered hollow without its side facing the nearest stop, so what stands in
+    it (plates in a cabinet, shampoo in a shower) is seen. False: solid boxes, contents hidden."""
 
     def __post_init__(self) -> None:
         checks.integer("width", self.width, 8, 640)
@@ -60,6 +65,20 @@ class SurveyConfig:
         checks.finite("up_pitch_deg", self.up_pitch_deg, -90.0, 90.0)
 
 
+def survey_world(
+    prims: PrimitiveSet, survey: SurveyConfig | None = None
+) -> tuple[BoxWorld, np.ndarray, np.ndarray]:
+    """The world `render_survey` draws for `prims`, its (K, 2) stops, and the (C,) indices of the
+    boxes it opens (none unless `survey.open_containers`)."""
+    survey = survey or SurveyConfig()
+    world = BoxWorld.from_primitives(prims)
+    stops = survey_waypoints(world, spacing=survey.spacing, camera_height=survey.camera_height)
+    opened = np.zeros(0, dtype=np.int64)
+    if survey.open_containers:
+        world, opened = open_containers(world, stops)
+    return world, stops, opened
+
+
 def render_survey(
     prims: PrimitiveSet,
     rgbd_dir: str | os.PathLike,
@@ -68,14 +87,14 @@ def render_survey(
     render: RenderConfig | None = None,
     pose_noise: PoseNoise | None = None,
 ):
-    """Render `prims` (labels required) along a survey path: a grid of stops, a full turn at each.
+    """Render `prims` (labels required) along a survey path: a grid of stops, a full turn at each
+    (with `survey.open_containers`, containers opened at the side facing their nearest stop).
 
     Writes the frontend's input layout (rgb/, depth/, instance/, labels.json, intrinsics.json,
     poses.txt) to `rgbd_dir` and returns the renderer's `RenderedSequence`.
     """
     survey = survey or SurveyConfig()
-    world = BoxWorld.from_primitives(prims)
-    stops = survey_waypoints(world, spacing=survey.spacing, camera_height=survey.camera_height)
+    world, stops, _ = survey_world(prims, survey)
     waypoints = np.column_stack([stops, np.full(len(stops), world.floor_z + survey.camera_height)])
     poses = look_around_trajectory(
         waypoints,
