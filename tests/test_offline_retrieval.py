@@ -77,3 +77,72 @@ def test_initial_hierarchy_answers_carry_roles(reasoner):
     assert "The scene holds these objects: bowl, sink" in query.prompt
     plain = build_query("initial_hierarchy", {"task": "feed the cat", "example": {"task": "x"}})
     assert "scene holds" not in plain.prompt
+
+
+def test_room_adjuncts_do_not_decide_the_activity(reasoner):
+    from ashita.text.vocab import strip_location
+
+    assert strip_location("do the evening routine for my teeth in the guest bathroom") == (
+        "do the evening routine for my teeth"
+    )
+    # A room that is what the task acts on stays; so does a text that is only a room.
+    assert strip_location("give the bathroom a good scrub") == "give the bathroom a good scrub"
+    assert strip_location("in the kitchen") == "in the kitchen"
+    here = reasoner.retrieve("clean my teeth in the main bathroom", 1)[0][0]
+    assert here == reasoner.retrieve("clean my teeth", 1)[0][0] == "brush teeth"
+
+
+def test_kinds_named_in_a_task_take_the_longest_name():
+    from ashita.backends.llm.offline import _kinds_in
+    from ashita.text.kinds import exact_kind_of
+
+    assert exact_kind_of("set") is not None  # a kind of its own in bddl's tables
+    # "set up" is no television set, "watch the match" no wristwatch.
+    assert not _kinds_in("set up the room to watch the match") & {
+        exact_kind_of("set"),
+        exact_kind_of("watch"),
+        exact_kind_of("match"),
+    }
+    assert exact_kind_of("sofa") in _kinds_in("make room on the sofa")
+
+
+def test_a_named_object_does_not_name_its_whole_kind(reasoner):
+    scene = ["dining table", "coffee table", "desk", "plate", "napkin", "sofa"]
+    steps = reasoner.decompose("arrange the dining table", scene)
+    named = [s["items"][0] for s in steps if s["relevance"] >= 1.0]
+    assert named == ["dining table"]
+
+
+def test_a_step_on_an_object_already_acted_on_acts_on_its_next_item(reasoner):
+    scene = ["toothbrush", "toothpaste", "sink", "towel", "mirror"]
+    targets = [s["items"][0] for s in reasoner.initial_steps("clean my teeth", scene)]
+    # brush teeth: toothpaste on the toothbrush, brush at the sink (the toothbrush again).
+    assert targets[:2] == ["toothbrush", "sink"]
+    assert len(targets) == len(set(targets))
+
+
+def test_a_weak_match_joins_when_the_tasks_object_agrees(reasoner):
+    scene = ["toothbrush", "toothpaste", "sink", "towel", "mirror", "toilet", "shower"]
+    task = "do the evening routine for my teeth"
+    best, score = reasoner.retrieve(task, 1)[0]
+    assert best == "brush teeth" and score < reasoner.config.fit_threshold
+    targets = [s["items"][0] for s in reasoner.initial_steps(task, scene)]
+    assert "toothbrush" in targets and "sink" in targets  # the activity's steps, not one object
+    # Without agreement (threshold above every match) only the decomposition's object is left.
+    from dataclasses import replace
+
+    strict = OfflineReasoner(config=replace(reasoner.config, agree_threshold=1.0))
+    assert [s["items"][0] for s in strict.initial_steps(task, scene)] == ["toothbrush"]
+
+
+def test_an_object_the_task_names_and_the_scene_lacks_stays_named(reasoner):
+    # No computer in the scene: no look-alike (a screen, a tv) stands in for it.
+    scene = ["tv", "screen", "sofa", "coffee table", "lamp", "chair", "picture"]
+    steps = reasoner.initial_steps("do some work on the computer", scene)
+    assert [s["items"] for s in steps] == [["computer"]]
+    # With a laptop (a kind of computer) the scene's object is used.
+    steps = reasoner.initial_steps("do some work on the computer", [*scene, "laptop"])
+    assert "computer" not in {i for s in steps for i in s["items"]}
+    assert "laptop" in {s["items"][0] for s in steps}
+    # "watch" in "watch a movie" names no wristwatch.
+    assert "watch" not in reasoner.mentioned_items("watch a movie on the couch")

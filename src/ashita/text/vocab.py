@@ -34,6 +34,21 @@ STOP_WORDS: frozenset[str] = frozenset(
 )
 """Words that carry no content when matching task texts (the offline reasoner's stop list)."""
 
+ROOM_NAMES: tuple[str, ...] = (
+    "bathroom", "bedroom", "kitchen", "living room", "dining room", "utility room", "laundry room",
+    "television room", "exercise room", "storage room", "childs room", "playroom", "nursery",
+    "office", "study", "closet", "corridor", "hallway", "hall", "entryway", "lounge", "garage",
+    "basement", "attic", "pantry", "garden", "porch", "balcony", "guest room", "spare room",
+    "washroom", "toilet room",
+)  # fmt: skip
+"""Room names (bddl's room types, `generated_data/allowed_room_types.csv`, plus common synonyms)."""
+
+ROOM_MODIFIERS: tuple[str, ...] = (
+    "guest", "main", "master", "spare", "second", "first", "upstairs", "downstairs", "kids",
+    "childrens", "small", "big", "little", "large", "other",
+)  # fmt: skip
+"""Words that pick one room among several of a kind ("the guest bathroom")."""
+
 PLURAL_ONLY: frozenset[str] = frozenset(
     {
         "binoculars",
@@ -123,3 +138,19 @@ def content_words(text: str) -> frozenset[str]:
 def is_structure(name: str) -> bool:
     """Whether a name (any case or spelling with underscores) is a building-structure word."""
     return normalise_name(name) in STRUCTURE_WORDS
+
+
+_MODIFIERS = "|".join(ROOM_MODIFIERS)
+_ROOMS = "|".join(sorted(ROOM_NAMES, key=len, reverse=True))
+_LOCATION = re.compile(
+    rf"\b(?:in|inside)\s+(?:the|my|our|a|your)\s+(?:(?:{_MODIFIERS})\s+)*(?:{_ROOMS})s?\b"
+)
+
+
+def strip_location(text: str) -> str:
+    """`text` without its room adjuncts ("brush my teeth in the guest bathroom" -> "brush my teeth"):
+    where a task is done says little about what it is, and a room word otherwise draws the match to
+    whatever activity names that room. A room that is the object ("clean the bathroom") stays, and
+    so does the whole text when nothing else would be left."""
+    out = " ".join(_LOCATION.sub(" ", text.lower()).split())
+    return out if content_words(out) else text

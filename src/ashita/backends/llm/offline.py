@@ -39,7 +39,7 @@ from ashita.backends.embedding import DEFAULT_ENCODER, TextEncoder, make_encoder
 from ashita.backends.llm.base import Query
 from ashita.backends.llm.knowledge import Knowledge, KnownSubtask, load_knowledge
 from ashita.errors import BackendError, ConfigError
-from ashita.text.vocab import STOP_WORDS, normalise_words
+from ashita.text.vocab import STOP_WORDS, normalise_words, strip_location
 from ashita.text.vocab import content_words as _content
 from ashita.text.vocab import stem as _stem
 from ashita.text.vocab import stemmed_words as _words
@@ -87,6 +87,9 @@ class OfflineConfig:
     fit_threshold: float = 0.55
     """An activity whose match to the task is below this does not fit it: the hierarchy is then
     built from the task's own words and the scene's objects (`decompose`)."""
+    agree_threshold: float = 0.45
+    """When no activity fits (`fit_threshold`), the best retrieved one matching at least this still
+    joins if it acts on the scene object most relevant to the task (see `decompose`)."""
     scene_name_similarity: float = 0.8
     """Least item-name / scene-name cosine for a scene object to stand for an item of another kind
     name (kinds from `ashita.text.kinds` are tried first)."""
@@ -111,7 +114,8 @@ class OfflineConfig:
             checks.unit_interval(name, getattr(self, name))
         checks.integer("max_subtasks", self.max_subtasks, 1, 1000)
         checks.integer("quick_subtasks", self.quick_subtasks, 1, 1000)
-        for name in ("derived_weight", "narrow_penalty", "fit_threshold", "scene_name_similarity",
+        for name in ("derived_weight", "narrow_penalty", "fit_threshold", "agree_threshold",
+                     "scene_name_similarity",
                      "fill_relevance", "decompose_min_relevance"):  # fmt: skip
             checks.unit_interval(name, getattr(self, name))
         checks.integer("retrieve", self.retrieve, 1, 1000)
@@ -145,13 +149,30 @@ def _dice(query: frozenset[str], targets: Sequence[frozenset[str]]) -> np.ndarra
     return np.array([2.0 * len(query & t) / (len(query) + len(t)) if t else 0.0 for t in targets])
 
 
+_NOT_AN_OBJECT = frozenset("set watch match drink work lock collection".split())
+"""Words that name an object kind but in task texts are mostly verbs or senses of no object ("set up
+the room" is no television set, "watch the match" no wristwatch)."""
+
+
 def _kinds_in(text: str) -> frozenset[str]:
-    """Kinds (`ashita.text.kinds`) of the one- and two-word phrases of `text`."""
+    """Kinds (`ashita.text.kinds`) of the two- and one-word phrases of `text`, longest first: a word
+    of a two-word name ("dining table") does not name a kind of its own ("table")."""
     from ashita.text.kinds import exact_kind_of
 
     words = [w for w in re.findall(r"[a-z]+", text.lower()) if w not in STOP_WORDS]
-    grams = [" ".join(words[k : k + 2]) for k in range(len(words) - 1)] + words
-    return frozenset(k for k in (exact_kind_of(g) for g in grams) if k is not None)
+    kinds: set[str] = set()
+    used = [False] * len(words)
+    for k in range(len(words) - 1):
+        kind = exact_kind_of(f"{words[k]} {words[k + 1]}")
+        if kind is not None:
+            kinds.add(kind)
+            used[k] = used[k + 1] = True
+    for k, word in enumerate(words):
+        if not used[k] and word not in _NOT_AN_OBJECT:
+            kind = exact_kind_of(word)
+            if kind is not None:
+                kinds.add(kind)
+    return frozenset(kinds)
 
 
 def _names_kind(name: str, kinds: frozenset[str]) -> bool:
@@ -242,6 +263,7 @@ class OfflineReasoner:
         return np.asarray(self._encoder.encode(list(texts)), dtype=np.float64)
 
     def _match(self, text: str, emb: np.ndarray, words: Sequence[frozenset[str]]) -> np.ndarray:
+        text = strip_location(text)
         w = self.config.embedding_weight
         cosine = emb @ self._encode([text])[0]
         return w * cosine + (1.0 - w) * _dice(_content(text), words)
@@ -290,6 +312,8 @@ class OfflineReasoner:
         found: list[tuple[int, str]] = []
         for phrase, item in self._phrases:
             n = len(phrase)
+            if n == 1 and phrase[0] in _NOT_AN_OBJECT:
+                continue
             for start in range(len(words) - n + 1):
                 if tuple(words[start : start + n]) == phrase and not any(taken[start : start + n]):
                     taken[start : start + n] = [True] * n
@@ -417,6 +441,13 @@ class OfflineReasoner:
 
         def add(step: dict) -> bool:
             target = step["items"][0]
+            if target in seen_targets and step["description"] not in seen_texts:
+                # A step on an object already acted on: it acts on its next item instead ("brush
+                # your teeth at the sink" after "put toothpaste on the toothbrush": the sink).
+                rest = [i for i in step["items"][1:] if i not in seen_targets]
+                if rest:
+                    target = rest[0]
+                    step = {**step, "items": [target, *(i for i in step["items"] if i != target)]}
             if target in seen_targets or step["description"] in seen_texts:
                 return False
             seen_targets.add(target)
@@ -440,6 +471,8 @@ class OfflineReasoner:
                 ):
                     break
             chosen.append(a)
+        if not chosen and scene:
+            chosen = self._agreeing_activity(task, scene, order, scores)
         quota = -(-limit // max(len(chosen), 1))  # ceil split between merged activities
         for a in chosen:
             taken = 0
@@ -449,13 +482,19 @@ class OfflineReasoner:
                 step = self._fit_step(sub, scene)
                 if step is not None and add(step):
                     taken += 1
+        missing = [] if chosen or not scene else self._missing_named(task, scene)
+        for step in missing:
+            add(step)
         if len(steps) < limit:
             # Objects the task itself names (or that are very relevant to it) get their steps
-            # too; when too few steps fit, any object relevant enough does.
+            # too; when too few steps fit, any object relevant enough does -- unless the task
+            # names an object the scene lacks: then no look-alike stands in for it.
             for step in self.decompose(task, scene):
                 if len(steps) >= limit:
                     break
-                if len(steps) >= cfg.min_steps and step["relevance"] < cfg.fill_relevance:
+                if (missing or len(steps) >= cfg.min_steps) and step[
+                    "relevance"
+                ] < cfg.fill_relevance:
                     break
                 add(step)
         if not steps and scene:
@@ -472,6 +511,52 @@ class OfflineReasoner:
                     }
                 )
         return steps[:limit]
+
+    def _missing_named(self, task: str, scene: Sequence[str]) -> list[dict]:
+        """A step for each known object the task names that the scene holds nothing of the kind
+        of ("do some work on the computer" in a house without one): its item keeps the task's name,
+        so grounding reports it absent instead of acting on a look-alike."""
+        steps = []
+        fit = self.subtask_scores(task)
+        scores = self.activity_scores(task)
+        for item in self.mentioned_items(task):
+            if self.scene_name(item, scene) is not None:
+                continue
+            description = f"use the {_readable(item)}"
+            # A known step on it reads right only when its activity matches the task.
+            known = [
+                j
+                for j in self._steps_on.get(item, [])
+                if scores[self._act_of_subtask[j]] >= self.config.agree_threshold
+            ]
+            if known:
+                j = max(
+                    known,
+                    key=lambda j: float(scores[self._act_of_subtask[j]]) + 0.3 * float(fit[j]),
+                )
+                description = self._subtasks[j].description
+            steps.append({"description": description, "items": [item], "activity": ""})
+        return steps
+
+    def _agreeing_activity(
+        self, task: str, scene: Sequence[str], order: Sequence[int], scores: np.ndarray
+    ) -> list[int]:
+        """No activity fits by its match alone: the best of the retrieved ones that matches at
+        least `agree_threshold` and acts on the object `decompose` finds most relevant to the task
+        (two independent signals, the text match and the task's object, agree), or none."""
+        cfg = self.config
+        top = self.decompose(task, scene)[:1]
+        if not top:
+            return []
+        target = top[0]["items"][0]
+        for a in order:
+            if scores[a] < cfg.agree_threshold:
+                break
+            for sub in self._activities[a].subtasks:
+                step = self._fit_step(sub, scene)
+                if step is not None and step["items"][0] == target:
+                    return [int(a)]
+        return []
 
     def _fit_step(self, sub: KnownSubtask, scene: Sequence[str] | None) -> dict | None:
         if scene is None:
@@ -528,7 +613,12 @@ class OfflineReasoner:
         pool_emb = self._encode([_readable(n) for n in pool])
         cosine = pool_emb @ task_emb
         words = _content(task)
-        task_kinds = _kinds_in(task)
+        from ashita.text.kinds import kind_of
+
+        # A kind the task names through an object the scene holds by that very name ("the dining
+        # table") does not make every object of the kind named (not the desk, not the coffee table).
+        by_name = {kind_of(n) for n in pool if _content(n) and _content(n) <= words}
+        task_kinds = _kinds_in(task) - by_name
         relevance = []
         for k, name in enumerate(pool):
             item = self.resolve_item(name)
