@@ -7,11 +7,17 @@ present ones stay grounded, in both grounding modes.
 Seed 1 is the dev split (tune there); report seed 0. Items are oracle names (a step's target label,
 plus one household object per task that the house lacks), so this measures the decision, not the
 naming. `--inventories` adds scenes made from real HM3D inventories (random layout).
+
+"its kind visible": present items some primitive of whose objects reads as their kind by the
+decision's own test (`absence_suite.visible_present`); the others look like something else to the
+map, and no decision that trusts the features keeps them. "ambiguous": items whose kind only shows
+through a confusable label or part of another perceived object (scored as neither).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -25,6 +31,7 @@ from ashita.eval.absence_suite import (
     AbsenceScores,
     inventory_cases,
     score_absence,
+    visible_present,
     world_cases,
 )
 from ashita.hierarchy.scene_update import GroundingStrategy, SceneUpdateConfig
@@ -61,6 +68,7 @@ def _dump(stream, mode_name, case, result) -> None:
             "nearest": ev.nearest,
             "nearest_similarity": ev.nearest_similarity,
             "kind_match": ev.kind_match,
+            "kind_conflict": ev.kind_conflict,
             "standout": ev.standout,
             "twins": ev.twins,
             "raw": ev.raw_confidence,
@@ -79,6 +87,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--modes", default="context,paper")
     parser.add_argument("--refinement", action="store_true")
     parser.add_argument("--no-absence", action="store_true", help="baseline: decision off")
+    parser.add_argument(
+        "--general-names-do-not-confirm",
+        action="store_true",
+        help="a nearest name more general than the item's does not confirm it (margin decides)",
+    )
+    parser.add_argument(
+        "--kinds-decide",
+        action="store_true",
+        help="between known, unrelated kinds the item must be within name_tolerance, not margin",
+    )
     parser.add_argument("--out", type=Path)
     parser.add_argument(
         "--dump", type=Path, help="write every item's evidence (JSON lines) for tuning on dev"
@@ -103,6 +121,13 @@ def main(argv: list[str] | None = None) -> int:
         )
         if args.no_absence:
             config = replace(config, absence=replace(config.absence, enabled=False))
+        if args.general_names_do_not_confirm or args.kinds_decide:
+            absence = replace(
+                config.absence,
+                general_names_confirm=not args.general_names_do_not_confirm,
+                kinds_decide=args.kinds_decide,
+            )
+            config = replace(config, absence=absence)
         per_setting: dict[str, list[AbsenceScores]] = {}
         start = time.process_time()
         for case in cases:
@@ -116,6 +141,15 @@ def main(argv: list[str] | None = None) -> int:
                 wordbank=wordbank,
             )
             score = score_absence(case, result.hierarchy)
+            visible = visible_present(case, encoder, wordbank, config.absence)
+            by_id = {item.id: item for _, _, item in result.hierarchy.items()}
+            score = dataclasses.replace(
+                score,
+                present_visible=sum(visible.values()),
+                present_visible_grounded=sum(
+                    seen and by_id[i].grounding is not None for i, seen in visible.items()
+                ),
+            )
             if dump is not None and result.assessment is not None:
                 _dump(dump, mode_name, case, result)
             source = "hm3d" if case.name.startswith("hm3d") else "world"
@@ -128,7 +162,9 @@ def main(argv: list[str] | None = None) -> int:
                 f"{mode_name:8s} {name:16s} absent->ungrounded {100 * row['absent_rate']:.1f}% "
                 f"(n={row['absent']}, confident {row['absent_confident']})  present->grounded "
                 f"{100 * row['present_rate']:.1f}% (n={row['present']}, on its kind "
-                f"{100 * row['present_correct_rate']:.1f}%)",
+                f"{100 * row['present_correct_rate']:.1f}%; its kind visible "
+                f"{row['present_visible']}, of them grounded {row['present_visible_grounded']})  "
+                f"ambiguous {row['ambiguous']}",
                 flush=True,
             )
     if dump is not None:
@@ -137,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
         atomic_write_json(
             args.out,
             {
-                "args": vars(args) | {"out": str(args.out), "inventories": str(args.inventories)},
+                "args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()},
                 "results": results,
             },
         )

@@ -3,8 +3,10 @@
 Two generators, both seeded and built by code:
 
 - `world_cases`: benchmark houses (`ashita.eval.world`) in both perception settings with every
-  object of some step targets' kinds removed (their primitives dropped), plus per task one step
-  needing a household object of a kind the house never held (drawn from the word bank). Items are
+  object of some step targets' kinds removed (their primitives dropped, with the objects whose
+  confusable labels or parts are of those kinds), plus per task one step needing a household
+  object of a kind the house never held and none of its objects shows as a confusion or a part
+  (drawn from the word bank). Items are
   the oracle names (the step's target label), so the measurement isolates the grounding decision
   from the item naming.
 - `inventory_cases`: real HM3D inventories (what 181 real houses contain, no positions): each
@@ -19,7 +21,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -43,7 +45,11 @@ class AbsenceCase:
     objects: tuple[SceneObject, ...]
     hierarchy: TaskHierarchy
     present: dict[str, bool]
-    """Item id -> the scene holds an object of its kind."""
+    """Item id -> the scene holds an object of its kind (ambiguous items left out)."""
+    ambiguous: tuple[str, ...] = ()
+    """Items whose kind no perceived object holds, but a perceived object shows as a confusable
+    label or a part (realistic setting: a stove whose features mix in "dishwasher" when the
+    dishwasher was missed): neither present nor absent for the map, so scored as neither."""
 
     def kind_objects(self, name: str) -> tuple[SceneObject, ...]:
         """Perceived objects of the item name's kind."""
@@ -129,8 +135,20 @@ def world_cases(
                 for r in removed_labels
             )
         }
-        kept_labels = [o.label for o in house.objects if o.id not in removed]
-        foreign = foreign_names(kept_labels + removed_labels, encoder, rng, len(tasks))
+        # Foreign names are of kinds nothing in the house shows: not a label, nor a name a detector
+        # confuses a kept object with, nor a part's name (a stove's "knob", a tv's "screen"), the
+        # same names the removal above treats as evidence of a kind.
+        shown = sorted(
+            {
+                _spoken(n)
+                for o in house.objects
+                if o.id not in removed
+                for n in _shown_names(o.label)
+            }
+        )
+        foreign = foreign_names(
+            shown + [_spoken(r) for r in removed_labels], encoder, rng, len(tasks)
+        )
         hier_tasks = []
         for k, task in enumerate(tasks):
             subs = [
@@ -154,6 +172,7 @@ def world_cases(
                 )
             hier_tasks.append(Task(id=task.id, description=task.text, subtasks=tuple(subs)))
         hierarchy = TaskHierarchy(tasks=tuple(hier_tasks))
+        id_name = {item.id: item.name for _, _, item in hierarchy.items()}
         for setting in settings:
             setting = Setting(setting)
             salt = list(Setting).index(setting)
@@ -164,6 +183,13 @@ def world_cases(
             perceived = {int(o) for o in p2o.tolist()}
             labels = [o.label for o in house.objects if o.id in perceived]
             present = {item.id: _holds(labels, item.name) for _, _, item in hierarchy.items()}
+            ambiguous: tuple[str, ...] = ()
+            if setting is Setting.REALISTIC:
+                shown = sorted({n for lab in labels for n in _shown_names(lab)})
+                ambiguous = tuple(
+                    i for i, held in present.items() if not held and _holds(shown, id_name[i])
+                )
+                present = {i: held for i, held in present.items() if i not in ambiguous}
             out.append(
                 AbsenceCase(
                     name=f"{house.name}-{setting.value}",
@@ -173,6 +199,7 @@ def world_cases(
                     objects=house.objects,
                     hierarchy=hierarchy,
                     present=present,
+                    ambiguous=ambiguous,
                 )
             )
     return out
@@ -288,6 +315,11 @@ class AbsenceScores:
     present_grounded: int
     present_correct: int
     """Present items grounded on an object of their kind."""
+    ambiguous: int = 0
+    """Items scored as neither (`AbsenceCase.ambiguous`)."""
+    present_visible: int = 0
+    """Present items whose kind the map's features show (`visible_present`; 0 when not measured)."""
+    present_visible_grounded: int = 0
 
     @property
     def absent_rate(self) -> float | None:
@@ -340,4 +372,130 @@ def score_absence(case: AbsenceCase, predicted: TaskHierarchy) -> AbsenceScores:
                 counts["present_correct"] += bool(
                     points_in_boxes(np.asarray(g.center), mins, maxs).any()
                 )
+    counts["ambiguous"] = len(case.ambiguous)
     return AbsenceScores(**counts)
+
+
+@dataclass(frozen=True)
+class KindCheck:
+    """One grounded item compared with the objects its primitives come from (evaluation only: the
+    primitives' perceived labels, which the method never reads)."""
+
+    item_id: str
+    name: str
+    labels: tuple[str, ...]
+    """Labels of the grounding's primitives (sorted, spoken form)."""
+    confidence: float
+    relation: str
+    """"same" (a label is of the item's kind: same kind, one a kind of the other, or a compound
+    of it), "other" (item and labels have known kinds, none related), "unknown" (a kind the
+    tables do not know; names compared through the synonym map only)."""
+    map_names: tuple[str, ...] = ()
+    """What the map's features say the primitives are (each one's nearest word-bank name), when a
+    word bank was given: tells a perception confusion (the map reads the object as the item's
+    kind) from a decision error."""
+
+    def mismatch(self, threshold: float = 0.5) -> bool:
+        """Grounded on an object of another kind with confidence >= `threshold`."""
+        return self.relation == "other" and self.confidence >= threshold
+
+
+def kind_relation(item: str, label: str) -> str:
+    """ "same", "other" or "unknown" (see `KindCheck.relation`), through `ashita.text.kinds`."""
+    from ashita.hierarchy.absence import kinds_unrelated
+    from ashita.text import kinds
+
+    if (
+        same_kind(item, label)
+        or head_related(item, label)
+        or kinds.is_a(item, label)
+        or kinds.is_a(label, item)
+    ):
+        return "same"
+    return "other" if kinds_unrelated(item, label) else "unknown"
+
+
+def check_kinds(hierarchy: TaskHierarchy, prims: PrimitiveSet, wordbank=None) -> list[KindCheck]:
+    """Every grounded item of `hierarchy` (null task excluded, file order) against the labels of
+    its grounding's primitives; `prims` must carry labels."""
+    scene_labels = prims.labels
+    if scene_labels is None:
+        raise ValueError("the kind check needs a scene with labels")
+    row_of = prims.index_of()
+    bank = None
+    out = []
+    for _, _, item in hierarchy.without_null_task().items():
+        g = item.grounding
+        if g is None or not g.primitives:
+            continue
+        rows = [row_of[p] for p in g.primitives if p in row_of]
+        labels = tuple(sorted({_spoken(str(scene_labels[r])) for r in rows}))
+        relations = {kind_relation(item.name, lab) for lab in labels}
+        relation = (
+            "same" if "same" in relations else "unknown" if "unknown" in relations else "other"
+        )
+        map_names: tuple[str, ...] = ()
+        if wordbank is not None and rows:
+            if bank is None:
+                bank = wordbank.similarities(prims.features)
+            best = np.argmax(bank[rows], axis=1)
+            map_names = tuple(dict.fromkeys(wordbank.names[int(j)] for j in best))
+        out.append(
+            KindCheck(
+                item_id=item.id,
+                name=item.name,
+                labels=labels,
+                confidence=float(g.confidence),
+                relation=relation,
+                map_names=map_names,
+            )
+        )
+    return out
+
+
+def visible_present(case: AbsenceCase, encoder, wordbank, config=None) -> dict[str, bool]:
+    """Present item id -> some primitive of an object of its kind *reads* as its kind by the
+    decision's own test (`absence.is_there`: a nearest name of its kind, or its name within the
+    margin of the best). A present item that is not visible cannot be kept by any decision that
+    trusts the map's features: its objects look like something else (a plant whose features mix
+    in "vase" more than "plant"). Evaluation only (it reads which primitives belong to which object)."""
+    from ashita.data import Grounding
+    from ashita.hierarchy.absence import AbsenceConfig, collect_evidence, is_there
+
+    config = config or AbsenceConfig()
+    prims = case.primitives
+    by_id = {item.id: item for _, _, item in case.hierarchy.items()}
+    items, groundings, owner = [], {}, {}
+    for item_id, held in sorted(case.present.items()):
+        if not held:
+            continue
+        objs = {o.id for o in case.kind_objects(by_id[item_id].name)}
+        for row in np.flatnonzero(np.isin(case.primitive_to_object, sorted(objs))).tolist():
+            probe = f"{item_id}@{row}"
+            items.append(Item(id=probe, name=by_id[item_id].name))
+            groundings[probe] = Grounding(
+                center=tuple(float(v) for v in prims.centers[row]),
+                extent=tuple(float(v) for v in prims.extents[row]),
+                radius=1.0,
+                confidence=1.0,
+                primitives=(int(prims.ids[row]),),
+            )
+            owner[probe] = item_id
+    out = {item_id: False for item_id, held in case.present.items() if held}
+    if not items:
+        return out
+    probes = TaskHierarchy(
+        tasks=(
+            Task(
+                id="probe",
+                description="probe",
+                subtasks=(Subtask(id="probe.s0", description="probe", items=tuple(items)),),
+            ),
+        )
+    )
+    evidence = collect_evidence(
+        probes, groundings, prims, encoder, wordbank, replace(config, alternatives=0)
+    )
+    for probe, ev in evidence.items():
+        out[owner[probe]] |= is_there(ev, config)
+    return out

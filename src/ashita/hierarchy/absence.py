@@ -12,7 +12,10 @@ kind is there:
   primitive that some other household name explains much better than the item's own name is that
   other thing. Comparing against the bank, not against a fixed similarity, makes the test relative
   to the encoder and to the scene's features (a CLIP map and a text-embedding stand-in have very
-  different similarity scales);
+  different similarity scales). Optionally (`kinds_decide`, off by default), when the item's kind
+  and those of all the nearest names are known and unrelated, a tighter margin
+  (`name_tolerance`); measured, it drops present items whose features mix in a confusable
+  label as often as it catches absent ones;
 - the calibrated probability that the grounding is right (`ashita.hierarchy.calibration`).
 
 An item judged absent keeps `grounding: null` and an `absent` record (`Absence`: nearest name and
@@ -48,6 +51,16 @@ class AbsenceConfig:
     """An item is absent when some word-bank name of another kind is more similar to its primitive
     than the item's own name by more than this (cosine), unless the calibrated probability says
     the grounding is likely right anyway (`keep_probability`)."""
+    general_names_confirm: bool = True
+    """A nearest name more general than the item's ("towel" for a "dish towel", "box" for a
+    "tissue box": `broader`) confirms the item's kind. False: the `margin` rule decides instead
+    (off by default: on the dev bench it dropped right groundings of the LLM's specific item names,
+    "dish towel", "swivel chair", more than the absent ones it caught)."""
+    kinds_decide: bool = False
+    """Between known, unrelated kinds (the item's and those of all the primitive's nearest names)
+    the item's own name must be within `name_tolerance` of the best name, not `margin`. Off by
+    default: on realistic features (an object's feature mixes a confusable label) it dropped more
+    present items than it caught absent ones on the dev scenes (docs/absence-and-confidence.md)."""
     keep_probability: float = 1.0
     """A grounding whose calibrated probability of being right is at least this is kept whatever the
     margin says (1.0, the default: the margin alone decides, as when the calibration was fitted)."""
@@ -94,6 +107,9 @@ class Evidence:
     clarity: float = 0.0
     """Median over the scene's primitives of their best word-bank cosine: how cleanly the map's
     features name household objects (a clean map's near 1, a noisy one's lower)."""
+    kind_conflict: bool = False
+    """The item's kind and the kinds of all the primitive's nearest names are known and unrelated
+    (`kinds_unrelated`): the primitive reads as another kind of thing."""
     alternative: Evidence | None = None
     """When the chosen primitive is of another kind: evidence about a primitive that is of the
     item's kind (the grounding moves there)."""
@@ -152,6 +168,39 @@ def head_related(item: str, name: str) -> bool:
     return a != b and (a.endswith(" " + b) or b.endswith(" " + a))
 
 
+def broader(name: str, item: str) -> bool:
+    """`name` is more general than `item`: the item's name is `name` with modifiers in front
+    ("box" / "tissue box", "lamp" / "floor lamp"), or `item`'s kind is a kind of `name`'s
+    ("box" / "toolbox", "furniture" / "sofa"). A map that calls an object by the general name is
+    consistent with the item but does not confirm it: a "box" may be anything in a box."""
+    from ashita.text import kinds
+
+    a, b = _canonical(name), _canonical(item)
+    if a == b:
+        return False
+    if b.endswith(" " + a):
+        return True
+    ka, kb = kinds.kind_of(name), kinds.kind_of(item)
+    return ka is not None and kb is not None and ka != kb and kinds.is_a(item, name)
+
+
+def kinds_unrelated(item: str, name: str) -> bool:
+    """Both names have kinds the tables know, and they are unrelated: not the same kind, neither a
+    kind of the other at any depth (`is_a`), no compound relation (`head_related`). "kettle" and
+    "coffee machine" are unrelated; "cup" and "mug", "table" and "coffee table", "furniture" and
+    "sofa" are not; a name the tables do not know is never unrelated (nothing is known of it)."""
+    from ashita.text import kinds
+
+    if kinds.kind_of(item) is None or kinds.kind_of(name) is None:
+        return False
+    return not (
+        same_kind(item, name)
+        or head_related(item, name)
+        or kinds.is_a(item, name)
+        or kinds.is_a(name, item)
+    )
+
+
 def collect_evidence(
     hierarchy: TaskHierarchy,
     groundings: dict[str, Grounding],
@@ -183,12 +232,15 @@ def collect_evidence(
         best = nearest(row)
         top = best[0][1]
         # Same kind among the nearest names; a compound relation only with the best name (a plant's
-        # third-nearest "flower pot" must not make a cooking pot present).
-        kind = head_related(name, best[0][0]) or any(
-            same_kind(name, bank_name)
-            for bank_name, sim in best
-            if sim >= top - config.name_tolerance
+        # third-nearest "flower pot" must not make a cooking pot present). Without
+        # `general_names_confirm`, a name more general than the item's does not confirm its kind.
+        close = [bank_name for bank_name, sim in best if sim >= top - config.name_tolerance]
+        kind = any(
+            (same_kind(name, n) or (k == 0 and head_related(name, n)))
+            and (config.general_names_confirm or not broader(n, name))
+            for k, n in enumerate(close)
         )
+        conflict = not kind and all(kinds_unrelated(name, n) for n in close)
         others = np.delete(s, row)
         return Evidence(
             item_id=item_id,
@@ -203,6 +255,7 @@ def collect_evidence(
             raw_confidence=float(grounding.confidence) if grounding is not None else 0.0,
             row=row,
             clarity=clarity,
+            kind_conflict=conflict,
         )
 
     out: dict[str, Evidence] = {}
@@ -215,19 +268,30 @@ def collect_evidence(
         else:
             row = int(np.argmax(s))
         ev = evidence_at(item_id, name, row, grounding)
-        if grounding is None and (ev.kind_match or ev.margin >= -config.margin):
+        if grounding is None and is_there(ev, config):
             ev = replace(ev, alternative=ev)  # ungrounded, yet its kind is there: ground it
-        elif not ev.kind_match and ev.margin < -config.margin and config.alternatives > 0:
+        elif not is_there(ev, config) and config.alternatives > 0:
             # The chosen primitive is something else: is the kind elsewhere in the scene?
             for alt in np.argsort(-s, kind="stable")[: config.alternatives].tolist():
                 if alt == row:
                     continue
                 alt_ev = evidence_at(item_id, name, int(alt), grounding)
-                if alt_ev.kind_match or alt_ev.margin >= -config.margin:
+                if is_there(alt_ev, config):
                     ev = replace(ev, alternative=alt_ev)
                     break
         out[item_id] = ev
     return out
+
+
+def is_there(evidence: Evidence, config: AbsenceConfig) -> bool:
+    """Whether the evidence's primitive is of the item's kind: one of its nearest names is, or the
+    item's own name is close enough to the best name (`margin`; `name_tolerance` between known,
+    unrelated kinds with `kinds_decide`)."""
+    if evidence.kind_match:
+        return True
+    if config.kinds_decide and evidence.kind_conflict:
+        return evidence.margin >= -config.name_tolerance
+    return evidence.margin >= -config.margin
 
 
 def is_absent(evidence: Evidence, probability: float | None, config: AbsenceConfig) -> bool:
@@ -238,7 +302,7 @@ def is_absent(evidence: Evidence, probability: float | None, config: AbsenceConf
         return False
     if evidence.grounded and probability is not None and probability >= config.keep_probability:
         return False
-    return evidence.margin < -config.margin
+    return not is_there(evidence, config)
 
 
 def assess_groundings(
