@@ -321,7 +321,11 @@
     var order = { tasks: 0, subtasks: 1, items: 2 };
     var labelItems = counts.items <= 60;
     labelPicks = [];
-    labelStats = { labelled: 0, unlabelled: 0, overlaps: 0 };
+    labelStats = { labelled: 0, unlabelled: 0, overlaps: 0, byLayer: {} };
+    function tally(layer, shownOrNot) {
+      var t = labelStats.byLayer[layer] = labelStats.byLayer[layer] || { shown: 0, hoverOnly: 0 };
+      t[shownOrNot] += 1;
+    }
     function free(rect, own) {
       return !placed.some(function (q) {
         return q[4] !== own && rect[0] < q[2] && rect[2] > q[0] && rect[1] < q[3] && rect[3] > q[1];
@@ -351,11 +355,12 @@
         }
       }
       if (!spot) {
-        if (layer !== "tasks" && !forced) { labelStats.unlabelled += 1; return; }
+        if (layer !== "tasks" && !forced) { labelStats.unlabelled += 1; tally(layer, "hoverOnly"); return; }
         spot = [d.x + d.r + 5, d.y + size * 0.35];
         if (!free([spot[0] - 2, spot[1] - size, spot[0] + w + 2, spot[1] + 3], n.id)) labelStats.overlaps += 1;
       }
       labelStats.labelled += 1;
+      tally(layer, "shown");
       var rect = [spot[0] - 2, spot[1] - size, spot[0] + w + 2, spot[1] + 3];
       placed.push(rect.concat([null]));
       labelPicks.push({ node: n, rect: rect });
@@ -421,9 +426,38 @@
       frames: frames,
       selected: selected ? Object.keys(selected.ids) : [],
       labels: labelStats,
+      crossings: edgeCrossings(),
       legendHits: legendHits(),
       view: [Math.round(V.W), Math.round(V.H)],
     });
+  }
+
+  // pairs of drawn child -> parent edges between stacked layers that cross on screen (edges that
+  // share a node do not count): per parent layer ("subtasks": item -> subtask edges, "tasks":
+  // subtask -> task edges) and over all stacked edges together ("all")
+  function edgeCrossings() {
+    var segs = [];
+    edges.forEach(function (n) {
+      var p = byId[n.parent];
+      if (n.layer === "primitives") return;
+      var a = project(n.pos), b = project(p.pos);
+      if (a && b) segs.push({ a: a, b: b, ids: [n.id, p.id], layer: p.layer });
+    });
+    function orient(p, q, r) { return (q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0]); }
+    function cross(s, t) {
+      var d1 = orient(s.a, s.b, t.a), d2 = orient(s.a, s.b, t.b), d3 = orient(t.a, t.b, s.a), d4 = orient(t.a, t.b, s.b);
+      return d1 * d2 < 0 && d3 * d4 < 0;
+    }
+    var out = { subtasks: 0, tasks: 0, all: 0 };
+    for (var i = 0; i < segs.length; i++) {
+      for (var j = i + 1; j < segs.length; j++) {
+        var s = segs[i], t = segs[j];
+        if (s.ids.indexOf(t.ids[0]) >= 0 || s.ids.indexOf(t.ids[1]) >= 0 || !cross(s, t)) continue;
+        out.all += 1;
+        if (s.layer === t.layer) out[s.layer] += 1;
+      }
+    }
+    return out;
   }
 
   // drawn nodes and primitive centres that the legend covers (the home view should leave none)
