@@ -176,6 +176,9 @@ def test_page_readable_at_two_window_sizes(tmp_path, page, size):
     assert status["legendHits"] == 0, status
     assert status["labels"]["overlaps"] == 0, status
     assert status["labels"]["labelled"] >= 1
+    # the tree arrangement: item -> subtask -> task edges never cross on screen
+    assert status["crossings"]["stacked"] == 0, status
+    assert status["labels"]["unlabelled"] == 0, status  # every label fits this small scene
     shot = tmp_path / f"viewer-{size.replace(',', 'x')}.png"
     run_chromium(tmp_path, page, f"--screenshot={shot}", size=size)
     data = shot.read_bytes()

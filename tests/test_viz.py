@@ -25,7 +25,7 @@ from ashita.data import (
     save_scene_graph,
 )
 from ashita.errors import BackendError
-from ashita.viz.layout import LayoutConfig, layout_scene
+from ashita.viz.layout import LayoutConfig, _spread, home_axes, layout_scene
 from ashita.viz.page import render_page, view_data, write_page
 
 # primitive id -> (label, centre, extent): a small flat, 8 m x 6 m, z up
@@ -247,12 +247,15 @@ def test_layout_stacks_layers_above_scene_top():
     assert [layout.layer_heights[k] for k in ("items", "subtasks", "tasks")] == pytest.approx(
         [top + 2, top + 4, top + 6]
     )
-    for node in layout.nodes:
+    centred = layout_scene(graph, prims, hierarchy, LayoutConfig(layer_gap=2.0, arrange="centres"))
+    for node, other in zip(layout.nodes, centred.nodes, strict=True):
+        assert node.id == other.id and node.center == other.center
         if node.layer == Layer.PRIMITIVES:
-            assert node.position == node.center
+            assert node.position == node.center == other.position
         else:
-            assert node.position[:2] == node.center[:2]
-            assert node.position[2] == pytest.approx(layout.layer_heights[node.layer.label])
+            assert other.position[:2] == node.center[:2]  # "centres": above its primitives
+            for n in (node, other):
+                assert n.position[2] == pytest.approx(layout.layer_heights[n.layer.label])
     # automatic gap: 0.3 of the longer horizontal side, x from the stove (0.2) to the towel (7.8)
     auto = layout_scene(graph, prims, hierarchy)
     assert auto.layer_heights["items"] - top == pytest.approx(0.3 * 7.6)
@@ -356,3 +359,35 @@ def test_view_data_is_json_serialisable_and_compact():
     graph, hierarchy, prims = sample_scene()
     text = json.dumps(view_data(graph, hierarchy, prims, "t"), allow_nan=False)
     assert len(text) < 20_000
+
+
+def test_tree_arrangement_keeps_the_hierarchy_free_of_crossings():
+    graph, hierarchy, prims = sample_scene()
+    layout = layout_scene(graph, prims, hierarchy)
+    right, away = home_axes()
+    nodes = {n.id: n for n in layout.nodes}
+    along = {i: float(np.asarray(n.position[:2]) @ right) for i, n in nodes.items()}
+    stacked = [n for n in layout.nodes if n.layer != Layer.PRIMITIVES]
+    # one row per layer (one depth) ...
+    depths = {round(float(np.asarray(n.position[:2]) @ away), 9) for n in stacked}
+    assert len(depths) == 1
+    # ... in which no two item -> subtask or subtask -> task edges cross: children keep together
+    edges = [(n.id, n.parent) for n in stacked if n.parent is not None]
+    assert len(edges) == 7 + 4
+    for c1, p1 in edges:
+        for c2, p2 in edges:
+            if nodes[p1].layer == nodes[p2].layer and p1 != p2:
+                assert (along[c1] - along[c2]) * (along[p1] - along[p2]) >= 0, (c1, p1, c2, p2)
+    # the nodes of a row keep apart (the scene's width / their count)
+    for layer in (Layer.ITEMS, Layer.SUBTASKS, Layer.TASKS):
+        row = sorted(along[n.id] for n in stacked if n.layer == layer)
+        assert all(b - a > 0.05 for a, b in zip(row, row[1:], strict=False))
+
+
+def test_spread_keeps_order_and_gap_closest_to_wanted():
+    assert _spread([0.0, 5.0], 1.0) == [0.0, 5.0]  # already apart
+    assert _spread([1.0, 1.0, 1.0], 1.0) == pytest.approx([0.0, 1.0, 2.0])  # centred on 1
+    out = _spread([0.0, 0.2, 3.0], 1.0)
+    assert out == pytest.approx([-0.4, 0.6, 3.0])
+    with pytest.raises(ValueError):
+        LayoutConfig(arrange="spiral")

@@ -12,6 +12,13 @@ from ashita.data import Layer, PrimitiveSet, SceneGraph, TaskHierarchy, is_null_
 STACKED_LAYERS = (Layer.ITEMS, Layer.SUBTASKS, Layer.TASKS)
 
 
+#: How the viewer's home view looks at the scene (radians): azimuth of the camera around the
+#: vertical axis and its elevation. The page's script starts there (`view_data` passes them on).
+HOME_YAW = -2.2
+HOME_PITCH = 0.42
+ARRANGEMENTS = ("tree", "centres")
+
+
 @dataclass(frozen=True)
 class LayoutConfig:
     """How far apart the stacked layers are drawn."""
@@ -23,8 +30,18 @@ class LayoutConfig:
     """Automatic gap as a share of the larger horizontal side of the scene's bounding box."""
     min_gap: float = 1.0
     """Smallest automatic gap, metres."""
+    arrange: str = "tree"
+    """Where item, subtask and task nodes sit in their layers: "tree" draws the hierarchy as a
+    layered tree along the home view's horizontal, ordered by barycentres, so that its edges do not
+    cross and labels have room (`tree_positions`); "centres" puts each node above the centre of its
+    primitives (item -> subtask edges then cross wherever tasks interleave in the house). A node's
+    true centre is in its tooltip either way."""
 
     def __post_init__(self) -> None:
+        if self.arrange not in ARRANGEMENTS:
+            raise ValueError(
+                f"arrange must be one of {', '.join(ARRANGEMENTS)}, got {self.arrange!r}"
+            )
         if self.layer_gap is not None and not self.layer_gap > 0:
             raise ValueError(f"layer_gap must be positive, got {self.layer_gap}")
         if not self.gap_fraction > 0 or not self.min_gap > 0:
@@ -134,12 +151,14 @@ def layout_scene(
     heights = {"floor": float(mins[2]), "top": top}
     heights.update({layer.label: top + gap * (k + 1) for k, layer in enumerate(STACKED_LAYERS)})
 
+    plane = tree_positions(kept) if config.arrange == "tree" else {}
     nodes: list[ViewNode] = []
     for n in kept:
         if n.layer == Layer.PRIMITIVES:
             position = tuple(float(v) for v in n.center)
         else:
-            position = (float(n.center[0]), float(n.center[1]), heights[n.layer.label])
+            x, y = plane.get(n.id, (float(n.center[0]), float(n.center[1])))
+            position = (x, y, heights[n.layer.label])
         nodes.append(
             ViewNode(
                 id=n.id,
@@ -180,3 +199,98 @@ def _scene_box(kept: list, primitives: PrimitiveSet | None) -> tuple[np.ndarray,
     if not boxes_min:
         return np.zeros(3), np.zeros(3)
     return np.concatenate(boxes_min).min(axis=0), np.concatenate(boxes_max).max(axis=0)
+
+
+def home_axes(yaw: float = HOME_YAW) -> tuple[np.ndarray, np.ndarray]:
+    """Unit horizontal vectors of the home view: screen right, and away from the camera."""
+    return np.array([-np.sin(yaw), np.cos(yaw)]), np.array([-np.cos(yaw), -np.sin(yaw)])
+
+
+def tree_positions(kept: list) -> dict[str, tuple[float, float]]:
+    """Plane positions (x, y) of the item, subtask and task nodes: the "tree" arrangement.
+
+    The layered-graph barycentre heuristic with the primitives as the fixed bottom layer, along the
+    home view's horizontal axis `a`: a node's barycentre is the mean `a` of the primitives under
+    it; tasks are ordered by theirs, each task's subtasks by theirs next to one another, each
+    subtask's items likewise. With every node's children kept together, item -> subtask and
+    subtask -> task edges cannot cross (the crossings left are between item -> primitive edges).
+    Each layer then takes the positions closest to the barycentres (items) or to the mean of their
+    children (above) that keep its nodes a scene-width / count apart, all at the items' mean depth.
+    """
+    right, away = home_axes()
+    by_id = {n.id: n for n in kept}
+    stacked = [n for n in kept if n.layer in STACKED_LAYERS]
+    if not stacked:
+        return {}
+    children: dict[str, list[str]] = {}
+    for n in kept:
+        if n.parent in by_id:
+            children.setdefault(n.parent, []).append(n.id)
+    own = {n.id: float(np.asarray(n.center[:2], dtype=np.float64) @ right) for n in kept}
+    bary: dict[str, float] = {}
+
+    def barycentre(i: str) -> float:
+        if i not in bary:
+            under = [c for c in children.get(i, []) if c in by_id]
+            if by_id[i].layer == Layer.PRIMITIVES or not under:
+                bary[i] = own[i]
+            else:
+                bary[i] = float(np.mean([barycentre(c) for c in under]))
+        return bary[i]
+
+    order: dict[Layer, list[str]] = {layer: [] for layer in STACKED_LAYERS}
+
+    def visit(i: str) -> None:
+        order[by_id[i].layer].append(i)
+        below = [c for c in children.get(i, []) if by_id[c].layer in STACKED_LAYERS]
+        for c in sorted(below, key=lambda c: (barycentre(c), c)):
+            visit(c)
+
+    roots = [
+        n.id
+        for n in stacked
+        if n.parent not in by_id or by_id[n.parent].layer not in STACKED_LAYERS
+    ]
+    for root in sorted(roots, key=lambda i: (-by_id[i].layer, barycentre(i), i)):
+        visit(root)
+    span = max(own.values()) - min(own.values())
+    span = max(span, 1.0)
+    along: dict[str, float] = {}
+    for layer in STACKED_LAYERS:
+        ids = order[layer]
+        if not ids:
+            continue
+        wanted = []
+        for i in ids:
+            below = [along[c] for c in children.get(i, []) if c in along]
+            wanted.append(float(np.mean(below)) if below else barycentre(i))
+        along.update(zip(ids, _spread(wanted, span / len(ids)), strict=True))
+    depth = float(
+        np.mean(
+            [np.asarray(by_id[i].center[:2], dtype=np.float64) @ away for i in order[Layer.ITEMS]]
+        )
+        if order[Layer.ITEMS]
+        else np.mean([np.asarray(n.center[:2], dtype=np.float64) @ away for n in stacked])
+    )
+    out: dict[str, tuple[float, float]] = {}
+    for i, a in along.items():
+        xy = a * right + depth * away
+        out[i] = (float(xy[0]), float(xy[1]))
+    return out
+
+
+def _spread(wanted: list[float], gap: float) -> list[float]:
+    """Positions closest (least squares) to `wanted`, in the same order, at least `gap` apart.
+
+    With z_k = x_k - k * gap the constraint is z non-decreasing: isotonic regression of
+    wanted_k - k * gap by pooling adjacent violators."""
+    targets = [w - k * gap for k, w in enumerate(wanted)]
+    blocks: list[list[float]] = []  # [sum, count]
+    for t in targets:
+        blocks.append([t, 1.0])
+        while len(blocks) > 1 and blocks[-2][0] / blocks[-2][1] > blocks[-1][0] / blocks[-1][1]:
+            total, count = blocks.pop()
+            blocks[-1][0] += total
+            blocks[-1][1] += count
+    z = [blk[0] / blk[1] for blk in blocks for _ in range(int(blk[1]))]
+    return [v + k * gap for k, v in enumerate(z)]

@@ -10,7 +10,14 @@ from typing import Any
 
 from ashita.data import Layer, PrimitiveSet, SceneGraph, TaskHierarchy, is_null_entity_id
 from ashita.data.io import atomic_write_text
-from ashita.viz.layout import DEFAULT_LAYOUT, LayoutConfig, ViewLayout, layout_scene
+from ashita.viz.layout import (
+    DEFAULT_LAYOUT,
+    HOME_PITCH,
+    HOME_YAW,
+    LayoutConfig,
+    ViewLayout,
+    layout_scene,
+)
 
 VIEWER_FORMAT = "ashita.viewer/1"
 
@@ -48,6 +55,7 @@ def view_data(
         "counts": layout.counts(),
         "omittedNull": layout.omitted_null,
         "hasHierarchy": hierarchy is not None,
+        "home": {"yaw": HOME_YAW, "pitch": HOME_PITCH},
         "nodes": [
             {
                 "id": n.id,

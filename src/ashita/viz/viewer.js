@@ -57,7 +57,8 @@
   function fmt(v, d) { return Number(v).toFixed(d === undefined ? 2 : d); }
 
   // ---------- camera ----------
-  var cam = { yaw: -2.2, pitch: 0.42, dist: 10, target: [0, 0, 0], fov: (40 * Math.PI) / 180 };
+  var HOME = data.home || { yaw: -2.2, pitch: 0.42 };  // the layout's home view (viz.layout)
+  var cam = { yaw: HOME.yaw, pitch: HOME.pitch, dist: 10, target: [0, 0, 0], fov: (40 * Math.PI) / 180 };
   var home = null;
   var V = { W: 1, H: 1, dpr: 1, f: 1, eye: [0, 0, 0], right: [1, 0, 0], up: [0, 0, 1], fwd: [0, 1, 0] };
 
@@ -75,7 +76,7 @@
 
   // home view: fixed orientation, target and distance chosen so that everything fits with a margin
   function fit() {
-    home = { yaw: -2.2, pitch: 0.42, dist: 1, target: [0, 1, 2].map(function (i) { return (B.lo[i] + B.hi[i]) / 2; }) };
+    home = { yaw: HOME.yaw, pitch: HOME.pitch, dist: 1, target: [0, 1, 2].map(function (i) { return (B.lo[i] + B.hi[i]) / 2; }) };
     var pts = [];
     nodes.forEach(function (n) { if (n.corners) pts.push.apply(pts, n.corners); else pts.push(n.pos); });
     if (!pts.length) pts = [B.lo, B.hi];
@@ -332,6 +333,7 @@
       });
     }
     var DIRS = [[1, 0], [-1, 0], [0, -1], [0, 1], [1, -1], [-1, -1], [1, 1], [-1, 1]];
+    var RINGS = 9;  // distances tried: the node radius + 5 px, then 14 px further each
     shown.slice().sort(function (a, b) { return order[a.node.layer] - order[b.node.layer] || a.depth - b.depth; }).forEach(function (d) {
       var n = d.node, layer = n.layer;
       var forced = selected && selected.ids[n.id];
@@ -340,7 +342,7 @@
       var size = layer === "tasks" ? 12.5 : layer === "subtasks" ? 11.5 : 11;
       ctx.font = (layer === "tasks" ? "650 " : layer === "subtasks" ? "600 " : "") + size + "px " + FONT;
       var w = ctx.measureText(text).width, spot = null, far = false;
-      for (var ring = 0; ring < 4 && !spot; ring++) {
+      for (var ring = 0; ring < RINGS && !spot; ring++) {
         var g = d.r + 5 + ring * 14;
         for (var i = 0; i < DIRS.length && !spot; i++) {
           var dx = DIRS[i][0], dy = DIRS[i][1];
@@ -371,8 +373,8 @@
         ctx.beginPath();
         ctx.moveTo(d.x, d.y);
         ctx.lineTo(lx, ly);
-        ctx.strokeStyle = rgba(layer, 0.5);
-        ctx.lineWidth = 0.8;
+        ctx.strokeStyle = rgba(layer, 0.7);
+        ctx.lineWidth = 1;
         ctx.stroke();
       }
       ctx.lineJoin = "round";
@@ -432,14 +434,14 @@
     });
   }
 
-  // pairs of drawn child -> parent edges between stacked layers that cross on screen (edges that
-  // share a node do not count): per parent layer ("subtasks": item -> subtask edges, "tasks":
-  // subtask -> task edges) and over all stacked edges together ("all")
+  // pairs of drawn child -> parent edges that cross on screen (edges that share a node do not
+  // count): per parent layer ("items": primitive -> item edges, "subtasks": item -> subtask edges,
+  // "tasks": subtask -> task edges), over the item -> subtask -> task edges together ("stacked")
+  // and over all edges ("all")
   function edgeCrossings() {
     var segs = [];
     edges.forEach(function (n) {
       var p = byId[n.parent];
-      if (n.layer === "primitives") return;
       var a = project(n.pos), b = project(p.pos);
       if (a && b) segs.push({ a: a, b: b, ids: [n.id, p.id], layer: p.layer });
     });
@@ -448,12 +450,13 @@
       var d1 = orient(s.a, s.b, t.a), d2 = orient(s.a, s.b, t.b), d3 = orient(t.a, t.b, s.a), d4 = orient(t.a, t.b, s.b);
       return d1 * d2 < 0 && d3 * d4 < 0;
     }
-    var out = { subtasks: 0, tasks: 0, all: 0 };
+    var out = { items: 0, subtasks: 0, tasks: 0, stacked: 0, all: 0 };
     for (var i = 0; i < segs.length; i++) {
       for (var j = i + 1; j < segs.length; j++) {
         var s = segs[i], t = segs[j];
         if (s.ids.indexOf(t.ids[0]) >= 0 || s.ids.indexOf(t.ids[1]) >= 0 || !cross(s, t)) continue;
         out.all += 1;
+        if (s.layer !== "items" && t.layer !== "items") out.stacked += 1;
         if (s.layer === t.layer) out[s.layer] += 1;
       }
     }
