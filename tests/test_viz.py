@@ -25,7 +25,7 @@ from ashita.data import (
     save_scene_graph,
 )
 from ashita.errors import BackendError
-from ashita.viz.layout import LayoutConfig, _spread, home_axes, layout_scene
+from ashita.viz.layout import LayoutConfig, _spread, home_axes, layout_scene, tree_positions
 from ashita.viz.page import render_page, view_data, write_page
 
 # primitive id -> (label, centre, extent): a small flat, 8 m x 6 m, z up
@@ -391,3 +391,35 @@ def test_spread_keeps_order_and_gap_closest_to_wanted():
     assert out == pytest.approx([-0.4, 0.6, 3.0])
     with pytest.raises(ValueError):
         LayoutConfig(arrange="spiral")
+
+
+def test_tree_arrangement_swaps_siblings_when_barycentres_mislead():
+    # subtask A's items sit at 0, 0, 0 and 10 along the view's horizontal (barycentre 2.5),
+    # subtask B's one item at 2 (barycentre 2): barycentre order B, A crosses 3 item -> primitive
+    # edges (B's line over A's three at 0); A, B crosses 1 (A's line to 10 over B's)
+    right, _ = home_axes()
+
+    def node(nid, layer, a, parent=None):
+        xy = a * right
+        return SceneNode(
+            nid,
+            layer,
+            nid,
+            (float(xy[0]), float(xy[1]), 0.5),
+            (0.2, 0.2, 0.2),
+            1.0,
+            None if layer == Layer.PRIMITIVES else nid,
+            parent,
+        )
+
+    nodes = [
+        node("t", Layer.TASKS, 0.0),
+        node("A", Layer.SUBTASKS, 0.0, "t"),
+        node("B", Layer.SUBTASKS, 0.0, "t"),
+        node("b", Layer.ITEMS, 2.0, "B"),
+        node("pb", Layer.PRIMITIVES, 2.0, "b"),
+    ]
+    for k, a in enumerate([0.0, 0.0, 0.0, 10.0]):
+        nodes += [node(f"a{k}", Layer.ITEMS, a, "A"), node(f"pa{k}", Layer.PRIMITIVES, a, f"a{k}")]
+    along = {i: float(np.asarray(xy) @ right) for i, xy in tree_positions(nodes).items()}
+    assert along["A"] < along["B"] and max(along[f"a{k}"] for k in range(4)) < along["b"]

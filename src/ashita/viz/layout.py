@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass
 
 import numpy as np
@@ -238,20 +239,31 @@ def tree_positions(kept: list) -> dict[str, tuple[float, float]]:
                 bary[i] = float(np.mean([barycentre(c) for c in under]))
         return bary[i]
 
+    def by_barycentre(ids: list[str]) -> list[str]:
+        return sorted(ids, key=lambda i: (barycentre(i), i))
+
+    # the tree's child lists in drawing order; roots: tasks (and any node without a stacked parent)
+    kids = {
+        i: by_barycentre([c for c in cs if by_id[c].layer in STACKED_LAYERS])
+        for i, cs in children.items()
+        if by_id[i].layer in STACKED_LAYERS[1:]
+    }
+    kids[""] = by_barycentre(
+        [
+            n.id
+            for n in stacked
+            if n.parent not in by_id or by_id[n.parent].layer not in STACKED_LAYERS
+        ]
+    )
+    _fewer_crossings(kids, children, own, by_id)
     order: dict[Layer, list[str]] = {layer: [] for layer in STACKED_LAYERS}
 
     def visit(i: str) -> None:
         order[by_id[i].layer].append(i)
-        below = [c for c in children.get(i, []) if by_id[c].layer in STACKED_LAYERS]
-        for c in sorted(below, key=lambda c: (barycentre(c), c)):
+        for c in kids.get(i, []):
             visit(c)
 
-    roots = [
-        n.id
-        for n in stacked
-        if n.parent not in by_id or by_id[n.parent].layer not in STACKED_LAYERS
-    ]
-    for root in sorted(roots, key=lambda i: (-by_id[i].layer, barycentre(i), i)):
+    for root in kids[""]:
         visit(root)
     span = max(own.values()) - min(own.values())
     span = max(span, 1.0)
@@ -277,6 +289,59 @@ def tree_positions(kept: list) -> dict[str, tuple[float, float]]:
         xy = a * right + depth * away
         out[i] = (float(xy[0]), float(xy[1]))
     return out
+
+
+def _leaf_crossings(
+    kids: dict[str, list[str]], children: dict[str, list[str]], own: dict[str, float], by_id: dict
+) -> int:
+    """Item -> primitive edges that cross in the 1-D picture: the items in tree order along the
+    row, the primitives at their own positions (pairs from one item do not count)."""
+    items: list[str] = []
+
+    def visit(i: str) -> None:
+        if by_id[i].layer == Layer.ITEMS:
+            items.append(i)
+        for c in kids.get(i, []):
+            visit(c)
+
+    for root in kids[""]:
+        visit(root)
+    seen: list[float] = []  # primitive positions of the items so far, sorted
+    total = 0
+    for i in items:
+        mine = [own[c] for c in children.get(i, []) if by_id[c].layer == Layer.PRIMITIVES]
+        total += sum(len(seen) - bisect.bisect_right(seen, a) for a in mine)
+        for a in mine:
+            bisect.insort(seen, a)
+    return total
+
+
+def _fewer_crossings(
+    kids: dict[str, list[str]],
+    children: dict[str, list[str]],
+    own: dict[str, float],
+    by_id: dict,
+    passes: int = 4,
+) -> None:
+    """Greedy switching (the usual refinement of the barycentre order): swap neighbouring siblings
+    while that lowers the item -> primitive crossings; at most `passes` rounds over all lists, and
+    none on graphs so big that a round would take long (the barycentre order stays)."""
+    edges = sum(len(children.get(i, [])) for i in by_id if by_id[i].layer == Layer.ITEMS)
+    if sum(len(v) for v in kids.values()) * max(edges, 1) > 2_000_000:
+        return
+    best = _leaf_crossings(kids, children, own, by_id)
+    for _ in range(passes):
+        improved = False
+        for siblings in kids.values():
+            for k in range(len(siblings) - 1):
+                siblings[k], siblings[k + 1] = siblings[k + 1], siblings[k]
+                count = _leaf_crossings(kids, children, own, by_id)
+                if count < best:
+                    best, improved = count, True
+                else:
+                    siblings[k], siblings[k + 1] = siblings[k + 1], siblings[k]
+        if not improved:
+            return
 
 
 def _spread(wanted: list[float], gap: float) -> list[float]:
