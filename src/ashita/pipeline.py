@@ -133,7 +133,7 @@ def run_pipeline(
     config = config or PipelineConfig()
     args = (prims, hierarchy, encoder, llm, config, mode, wordbank, progress)
     if config.scene.context.llm_parse and config.scene.grounding is GroundingStrategy.CONTEXT:
-        with llm_parses(hierarchy, llm):  # the given steps' texts, parsed by the LLM (issue 13)
+        with llm_parses(hierarchy, llm):  # the given steps' texts, parsed by the LLM
             return _run_pipeline(*args)
     return _run_pipeline(*args)
 
@@ -153,7 +153,7 @@ def _run_pipeline(
     if mode is Mode.GROUNDING:
         hierarchy = complete_items(hierarchy, llm)
         if config.scene.grounding is GroundingStrategy.CONTEXT and config.scene.context.coreference:
-            # "pick it up": the step's item is its antecedent's (issue 13, hierarchy.references)
+            # "pick it up": the step's item is its antecedent's (hierarchy.references)
             hierarchy = bind_back_references(hierarchy)
     refine_config = config.refine
     if mode is Mode.GROUNDING:

@@ -39,7 +39,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "--suite",
         choices=["standard", "relational", "relational-dev"],
         default="standard",
-        help="standard procedural suite (default), or the relational tasks of issue 13: "
+        help="standard procedural suite (default), or the relational tasks (docs/grounding-relations.md): "
         "'relational' (reported houses) or 'relational-dev' (dev houses, the only ones to tune on); "
         "--quick applies to the standard suite only",
     )

@@ -476,7 +476,7 @@ def task_texts(case: BenchmarkCase) -> list[tuple[str, str]]:
 
 
 # --------------------------------------------------------------------------------------------------
-# The relational suite (issue 13)
+# The relational suite (docs/grounding-relations.md)
 
 
 @dataclass(frozen=True)

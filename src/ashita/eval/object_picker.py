@@ -1,4 +1,4 @@
-"""Baseline "LLM object picker" (issue 13): the paper's Hydra + GPT set-up, asked to pick objects.
+"""Baseline "LLM object picker": the paper's Hydra + GPT set-up, asked to pick objects.
 
 The paper's baselines hand GPT a scene graph's rooms, object labels and positions. Here the LLM gets
 the rooms of the case (the benchmark's room rectangles: a mapper like Hydra segments rooms), the

@@ -54,7 +54,8 @@ class ContextConfig:
     """Items of one task with the same name (two steps each needing "a plant") take different
     instances while there are enough: a task names an object twice for two objects. With
     `coreference` this applies only to same-named items that the step texts do not tie (different
-    words that the LLM gave one name); without it, to all (the rule before issue 13)."""
+    words that the LLM gave one name); without it, to all (the rule before relations and
+    coreference, kept as the `ashita-context-v1` benchmark row)."""
     coreference: bool = True
     """Items of one task that its steps name with the same head noun, or refer back to ("it",
     "there", "back to the desk"), take ONE instance; "the other / another / a second X" takes
@@ -66,7 +67,7 @@ class ContextConfig:
     text_in_analysis: bool = False
     """Also read relations and coreference from the steps in task-analysis mode, where the step
     texts are the LLM's own ("dry off with a towel on the bath mat" describes the action, not which
-    towel). Off: task analysis grounds as before issue 13 (same-named items distinct)."""
+    towel). Off: task analysis grounds same-named items as distinct instances, without relations."""
     llm_parse: bool = False
     """Parse the step texts with the pipeline's LLM instead of the rules (`references.
     parse_with_llm`; falls back to the rules per step; the offline reasoner always uses the rules)."""

@@ -1,4 +1,4 @@
-"""Geometric predicates on axis-aligned boxes, with tolerances relative to object sizes (issue 13).
+"""Geometric predicates on axis-aligned boxes, with tolerances relative to object sizes.
 
 Each predicate scores how well a head box `a` stands in a relation to landmark box(es) and returns a
 log-degree in [-cap, 0]: 0 when the relation clearly holds, falling smoothly with the violation

@@ -1,4 +1,4 @@
-"""Reference expressions in step texts: the head object, its landmarks and relations (issue 13).
+"""Reference expressions in step texts: the head object, its landmarks and relations.
 
 Real step lists pick objects by their relations and refer back to them: "the chair next to the
 window", "the lamp between the bed and the wardrobe", "the shelf with the books", "the other sink",

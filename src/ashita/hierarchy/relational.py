@@ -1,4 +1,4 @@
-"""Relational context grounding: landmarks, coreference and superlatives in a task's choice (issue 13).
+"""Relational context grounding: landmarks, coreference and superlatives in a task's choice.
 
 `ashita.hierarchy.context` chooses one instance per item of a task so that the task's items stay
 together. This module adds what the step texts say (parsed by `ashita.hierarchy.references`):

@@ -50,7 +50,8 @@ class SceneUpdateConfig:
     spatial_floor: float = 0.1
     """Weight of the embedding relevance p_e mixed into the spatially-informed relevance of rounds
     after the first (`hierarchy.spatial.spatial_relevance`): (1 - w) p(t|x, groundings) + w p_e.
-    0 is the paper's product alone, whose near-zero entries make H-IB oscillate (issue 16)."""
+    0 is the paper's product alone, whose near-zero entries make H-IB oscillate
+    (docs/hib-scaling.md#oscillation-of-the-rounds-after-the-first)."""
 
     def __post_init__(self) -> None:
         checks.finite("spatial_floor", self.spatial_floor, 0.0, 1.0)

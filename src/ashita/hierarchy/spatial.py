@@ -55,10 +55,10 @@ def spatial_relevance(
 
     floor: the result is (1 - floor) * that + floor * p_e, a mixture in which the previous
     groundings are wrong with probability `floor`. Unfloored, a grounded item's relevance is
-    exp(-(d - r)^2 / r^2) / ... for every primitive outside its radius: on a 20,000-primitive map
-    90 % of the entries fell below 1e-30 (80 % below 1e-100, some exactly 0), and the H-IB update
-    on such rows ran into a limit cycle (period 5, |dC| ~ 0.1) instead of converging. With the
-    floor, log p(t|x) >= log(floor) + log p_e(t|x), bounded like the first round's.
+    exp(-(d - r)^2 / r^2) / ... for every primitive outside its radius, vanishingly small on a large
+    map, and the H-IB update on such rows can cycle instead of converging (measurements:
+    docs/hib-scaling.md#oscillation-of-the-rounds-after-the-first). With the floor,
+    log p(t|x) >= log(floor) + log p_e(t|x), bounded like the first round's.
     """
     n = centers.shape[0]
     likelihood = np.full(embedding_relevance.shape, 1.0 / max(n, 1))
