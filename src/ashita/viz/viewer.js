@@ -198,6 +198,7 @@
     ctx.stroke();
   }
   function drawLayerPlanes() {
+    planeNames = [];
     var lo = data.sceneMin, hi = data.sceneMax;
     var pad = 0.06 * Math.max(hi[0] - lo[0], hi[1] - lo[1], 1);
     STACKED.forEach(function (layer) {
@@ -216,12 +217,25 @@
       ctx.setLineDash([5, 4]);
       ctx.stroke();
       ctx.setLineDash([]);
-      // name the plane beside its left-most corner, outside it where there is room
+      // name the plane beside its left-most corner, outside it where there is room (drawn over
+      // the nodes with a halo, drawPlaneNames, so that a row's first node does not hide it)
       var corner = pts.reduce(function (a, b) { return b[0] < a[0] ? b : a; });
       ctx.font = "600 11px " + FONT;
-      ctx.fillStyle = rgba(layer, 0.8);
       var w = ctx.measureText(layer).width;
-      ctx.fillText(layer, corner[0] - 8 - w >= 4 ? corner[0] - 8 - w : Math.max(4, corner[0] + 10), corner[1] + 4);
+      var x = corner[0] - 8 - w >= 4 ? corner[0] - 8 - w : Math.max(4, corner[0] + 10);
+      planeNames.push({ layer: layer, x: x, y: corner[1] + 4 });
+    });
+  }
+  var planeNames = [];
+  function drawPlaneNames() {
+    ctx.font = "600 11px " + FONT;
+    ctx.lineJoin = "round";
+    planeNames.forEach(function (p) {
+      ctx.lineWidth = 3;
+      ctx.strokeStyle = "rgba(255,255,255,0.9)";
+      ctx.strokeText(p.layer, p.x, p.y);
+      ctx.fillStyle = rgba(p.layer, 0.8);
+      ctx.fillText(p.layer, p.x, p.y);
     });
   }
   function drawBoxes() {
@@ -309,6 +323,7 @@
       }
       picks.push(d);
     });
+    drawPlaneNames();
     drawLabels(shown);
   }
   var labelPicks = [], labelStats = { labelled: 0, unlabelled: 0, overlaps: 0 };
