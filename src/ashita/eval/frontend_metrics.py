@@ -5,7 +5,7 @@ instance of its observations; -1 for none) and the objects that were visible at 
 segment in at least one frame):
 
   - fragmentation = object primitives / covered objects: how many primitives one object became
-    (1.0 is ideal; the issue that motivated this module saw 5.2, one car as 115 primitives);
+    (1.0 is ideal; docs/frontend.md has measured values);
   - coverage = covered objects / objects, and over the visible objects only (objects inside closed
     furniture are never seen by the camera);
   - box IoU: for every covered object the 3D IoU of its best primitive's box and of the union box of

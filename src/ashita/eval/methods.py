@@ -196,7 +196,7 @@ def _register_defaults() -> None:
 
 
 def _register_absence_rows() -> None:
-    """Rows of issue 11's measurements: the default without refinement, without absence."""
+    """Rows of the absence measurements: the default without refinement, without absence."""
     register_pipeline_variant(
         "ashita-no-refinement",
         PipelineConfig(refinement=False),
@@ -210,7 +210,8 @@ def _register_absence_rows() -> None:
 
 
 def _register_relational() -> None:
-    """Rows of issue 13: the context mode before relations and coreference, and the object picker."""
+    """Rows of the relational suite (docs/grounding-relations.md): the context mode without
+    relations and coreference, and the object picker."""
     from ashita.eval.object_picker import LLMObjectPicker
     from ashita.hierarchy.context import ContextConfig
 
@@ -220,7 +221,7 @@ def _register_relational() -> None:
     register_pipeline_variant(
         "ashita-context-v1",
         PipelineConfig(scene=previous),
-        "ablation of ashita: context grounding before issue 13 (no relations or coreference; "
+        "ablation of ashita: the first context grounding (no relations or coreference; "
         "same-named items of a task take distinct instances)",
     )
     picker = LLMObjectPicker()

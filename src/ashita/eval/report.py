@@ -340,7 +340,7 @@ def write_report(report: BenchReport, out_dir: str | os.PathLike) -> list[Path]:
 
 
 # --------------------------------------------------------------------------------------------------
-# Calibration (issue 11.5): confidence vs correctness of steps, tasks and items
+# Calibration (docs/absence-and-confidence.md): confidence vs correctness of steps, tasks and items
 
 CALIBRATION_LEVELS = ("steps", "tasks", "items")
 

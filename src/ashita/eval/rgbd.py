@@ -68,7 +68,7 @@ class RGBDConfig:
     """Frontend segmenter: gt (instance masks) or graph (weights-free)."""
     optimise: bool = False
     """Optimise poses and primitive positions (GTSAM). Off by default: without `drift` the poses
-    are exact and the optimisation can only move them away (see the closing note of issue 17)."""
+    are exact and the optimisation can only move them away (docs/frontend.md, pose optimisation)."""
     merge: bool = True
     """Merge fragment primitives across views."""
     min_points: int = 10

@@ -786,9 +786,8 @@ def solve_hib(
     p_x: prior over the N inputs, uniform if None.
 
     BLAS runs single-threaded here: the products are many and small to medium, and OpenBLAS's
-    threads cost more than they give (measured on 2 cores: N=300 0.3 s vs 3.8 s, N=1000 6.6 s vs
-    27.6 s wall, with the other core busy); results are then also bitwise independent of the
-    machine's thread count.
+    threads cost more than they give (measured: docs/benchmark-notes.md); results are then also
+    bitwise independent of the machine's thread count.
     """
     from threadpoolctl import threadpool_limits
 

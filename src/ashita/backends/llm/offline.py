@@ -97,8 +97,8 @@ class OfflineConfig:
     """Most supporting items (tools, places; role "support") listed beside a step's target in
     initial_hierarchy when the scene's objects are given (without them: up to 3, as known).
     0 by default: under the paper's HTA criterion every grounded item counts
-    towards a subtask's object set, and a grounded tool makes a one-object step wrong (dev suite,
-    gt: s-rec 21.9 / s-prec 52.5 with 0, 14.6 / 35.0 with 1). The knowledge keeps them."""
+    towards a subtask's object set, and a grounded tool makes a one-object step wrong (measured:
+    docs/benchmark-notes.md). The knowledge keeps them."""
     fill_relevance: float = 1.0
     """Besides fitting known steps, `decompose` adds a step for each scene object at least this
     relevant to the task (1.0: the task names it)."""
@@ -330,7 +330,7 @@ class OfflineReasoner:
             "new_subtasks": self._new_subtasks,
             "items_for_subtask": self._items_for_subtask,
             "ground_objects": self._ground_objects,
-            "pick_objects": self._pick_objects,  # issue 13 baseline, in eval.object_picker
+            "pick_objects": self._pick_objects,  # the object-picker baseline, eval.object_picker
         }
         handler = handlers.get(query.name)
         if handler is None:

@@ -284,7 +284,7 @@ def _unique(values) -> list[str]:
 
 
 # --------------------------------------------------------------------------------------------------
-# Object picker baseline (issue 13): one object per given step, from rooms, labels and positions
+# Object picker baseline (eval.object_picker): one object per given step, from rooms, labels and positions
 
 
 def picks_schema(object_ids: Sequence[int], n_steps: int) -> dict:
