@@ -840,6 +840,7 @@ COMMAND_OPTIONS: dict[str, dict[str, tuple[list[str], list[str]]]] = {
         "--drift": (["0", "0.01"], [*BAD_FLOATS, "-1", "11"]),
     },
     "view": {
+        "--arrange": (["tree", "centres"], ["spiral", ""]),
         "--port": (["8080", "0"], ["-1", "65536", "x", str(2**70)]),
         "--host": (["127.0.0.1"], ["", " ", "a b", "a/b"]),
     },

@@ -423,3 +423,16 @@ def test_tree_arrangement_swaps_siblings_when_barycentres_mislead():
         nodes += [node(f"a{k}", Layer.ITEMS, a, "A"), node(f"pa{k}", Layer.PRIMITIVES, a, f"a{k}")]
     along = {i: float(np.asarray(xy) @ right) for i, xy in tree_positions(nodes).items()}
     assert along["A"] < along["B"] and max(along[f"a{k}"] for k in range(4)) < along["b"]
+
+
+def test_cli_view_arrange_centres_puts_nodes_above_their_primitives(tmp_path, capsys):
+    folder = write_outputs(tmp_path / "out", "scene")
+    pages = {}
+    for arrange in ("tree", "centres"):
+        assert main(["view", str(folder), "--arrange", arrange]) == 0
+        pages[arrange] = embedded_data((folder / "viewer.html").read_text(encoding="utf-8"))
+    capsys.readouterr()
+    for arrange, data in pages.items():
+        stacked = [n for n in data["nodes"] if n["layer"] != "primitives"]
+        above = all(n["pos"][:2] == n["center"][:2] for n in stacked)
+        assert above == (arrange == "centres"), arrange

@@ -10,6 +10,7 @@ from ashita.data.io import read_json, require
 from ashita.data.outputs import MANIFEST, check_manifest, write_manifest
 from ashita.errors import FormatError
 from ashita.text.terminal import say
+from ashita.viz.layout import ARRANGEMENTS, DEFAULT_LAYOUT, LayoutConfig
 
 PAGE_NAME = "viewer.html"
 
@@ -31,6 +32,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "--serve",
         action="store_true",
         help="serve the scene graph with viser until Ctrl-C (needs ashita[viewer])",
+    )
+    parser.add_argument(
+        "--arrange",
+        choices=ARRANGEMENTS,
+        default=DEFAULT_LAYOUT.arrange,
+        help="where item, subtask and task nodes sit: 'tree' (default; the hierarchy's edges do "
+        "not cross) or 'centres' (each above its primitives); docs/viewer.md",
     )
     parser.add_argument(
         "--port", type=int, default=8080, help="port of the viser server (default 8080)"
@@ -130,12 +138,15 @@ def run(args: argparse.Namespace) -> int:
     primitives: PrimitiveSet | None = load_scene(scene_dir) if scene_dir is not None else None
     title = f"ashita · {graph.scene}"
     page = folder / PAGE_NAME
-    write_page(page, graph, hierarchy, primitives, title)
+    layout = LayoutConfig(arrange=args.arrange)
+    write_page(page, graph, hierarchy, primitives, title, layout)
     if (folder / MANIFEST).is_file():  # the page was rebuilt: the set's manifest follows it
         write_manifest(folder, {"command": "view"})
     say(page, flush=True)
     if args.serve:
         from ashita.viz.serve import serve
 
-        serve(graph, hierarchy, primitives, title=title, host=args.host, port=args.port)
+        serve(
+            graph, hierarchy, primitives, title=title, host=args.host, port=args.port, config=layout
+        )
     return 0
