@@ -1,10 +1,11 @@
 """Frontend fidelity on the benchmark houses: render -> frontend -> ground, against the gt scene.
 
 Run: nice python benchmarks/frontend_fidelity.py [--houses 3] [--variants gt,graph,...]
-     [--cache bench-out/rgbd-cache] [--json OUT.json]
+     [--cache bench-out/rgbd-cache] [--json OUT.json] [--attribute]
 
 Variants: gt (the rgbd setting's defaults: gt masks, box association, merging, exact poses, no
-optimisation), *-before (the association before issue 17: centroid candidates, no merging), graph
+optimisation, a survey that opens containers), gt-closed and graph-closed (containers closed:
+their contents are never seen), gt-320 (320x240 images instead of 160x120), *-before (the association before issue 17: centroid candidates, no merging), graph
 (the weights-free graph segmenter), gt-opt (pose optimisation on exact poses), gt-drift and
 gt-drift-opt (odometry drift of DRIFT m per frame in poses.txt, without and with the optimisation).
 
@@ -15,6 +16,11 @@ primitives), centre error before and after the pose optimisation, frames/s of th
 grounding s-acc of `--method` (grounding mode) on the frontend scene beside the same method on the
 ground-truth scene of the same house. Rendered frames, frontend scenes and grounding cells are
 cached under --cache, so a rerun only prints.
+
+--attribute splits each variant's gap per house by grounding hybrid scenes: the gt scene without
+the objects the frontend missed (the context they take away), the frontend's primitives with
+their objects' clean text features (the per-view feature noise of gt-text features), and with
+their objects' ground-truth boxes (the geometry).
 """
 
 from __future__ import annotations
@@ -23,6 +29,8 @@ import argparse
 import json
 import time
 from dataclasses import replace
+
+import numpy as np
 
 from ashita.eval.cases import SuiteConfig, build_suite
 from ashita.eval.frontend_metrics import FrontendScores
@@ -38,6 +46,9 @@ DRIFT = 0.01
 
 VARIANTS = {
     "gt": RGBDConfig(),
+    "gt-closed": RGBDConfig(survey="closed"),
+    "graph-closed": RGBDConfig(segmenter="graph", survey="closed"),
+    "gt-320": RGBDConfig(width=320, height=240),
     "gt-before": RGBDConfig(merge=False, association="centroid"),
     "gt-no-merge": RGBDConfig(merge=False),
     "graph": RGBDConfig(segmenter="graph"),
@@ -57,15 +68,88 @@ def _num(value: float | None, digits: int = 2) -> str:
 
 
 def _seen(ours: GroundingScores, ref: GroundingScores) -> tuple[float | None, float | None]:
-    """s-acc of both on the steps whose target the frontend built a primitive for."""
-    by_step = {o.step_id: o for o in ref.outcomes}
-    seen = [o for o in ours.outcomes if o.target_perceived]
+    """s-acc of both on the steps whose target the frontend built a primitive for.
+
+    The outcomes pair up by position (same tasks, same order; combined scores concatenate the
+    houses in one order): step ids repeat across houses, so they cannot key the pairs."""
+    if [o.step_id for o in ours.outcomes] != [o.step_id for o in ref.outcomes]:
+        raise ValueError("the two scores are not over the same steps in the same order")
+    seen = [(o, r) for o, r in zip(ours.outcomes, ref.outcomes, strict=True) if o.target_perceived]
     if not seen:
         return None, None
     return (
-        sum(o.correct for o in seen) / len(seen),
-        sum(by_step[o.step_id].correct for o in seen) / len(seen),
+        sum(o.correct for o, _ in seen) / len(seen),
+        sum(r.correct for _, r in seen) / len(seen),
     )
+
+
+def _attribution(built, gt_cases, method, cache: str) -> list[dict]:
+    """Correct steps per house on the gt scene, the gt scene less the objects the frontend missed,
+    the frontend scene with clean features, with ground-truth boxes, and as built."""
+    names = ("gt", "gt-less-missed", "rgbd-clean-features", "rgbd-gt-boxes", "rgbd")
+    variants = []
+    for gt_case, (case, _) in zip(gt_cases, built, strict=True):
+        covered = set(case.primitive_to_object.tolist())
+        keep = np.flatnonzero([o in covered for o in gt_case.primitive_to_object.tolist()])
+        less = replace(
+            gt_case,
+            name=f"{gt_case.house}-gt-less-missed-{case.name}",
+            primitives=gt_case.primitives.subset(keep),
+            primitive_to_object=gt_case.primitive_to_object[keep],
+        )
+        row_of = {int(o): k for k, o in enumerate(gt_case.primitive_to_object)}
+        prims, objects = case.primitives, case.primitive_to_object
+        # spurious primitives (no object) keep what the frontend gave them
+        rows = [row_of.get(int(o), -1) for o in objects]
+        features = np.array(
+            [
+                gt_case.primitives.features[r] if r >= 0 else prims.features[i]
+                for i, r in enumerate(rows)
+            ],
+            dtype=np.float32,
+        )
+        centers = np.array(
+            [
+                gt_case.primitives.centers[r] if r >= 0 else prims.centers[i]
+                for i, r in enumerate(rows)
+            ]
+        )
+        extents = np.array(
+            [
+                gt_case.primitives.extents[r] if r >= 0 else prims.extents[i]
+                for i, r in enumerate(rows)
+            ]
+        )
+        clean = replace(
+            case, name=f"{case.name}-clean-features", primitives=replace(prims, features=features)
+        )
+        boxes = replace(
+            case,
+            name=f"{case.name}-gt-boxes",
+            primitives=replace(prims, centers=centers, extents=extents),
+        )
+        variants.append((gt_case, less, clean, boxes, case))
+    grid = run_grid(
+        [c for row in variants for c in row],
+        [method],
+        (Mode.GROUNDING,),
+        cache_dir=f"{cache}/cells",
+    )
+    out = []
+    for row in variants:
+        correct = [
+            score_grounding_case(
+                grid.cell(c.name, method.name, Mode.GROUNDING).hierarchy, c
+            ).correct
+            for c in row
+        ]
+        steps = sum(len(t.steps) for t in row[0].tasks)
+        out.append(
+            {"house": row[0].house, "steps": steps, **dict(zip(names, correct, strict=True))}
+        )
+    total = {"house": "all", "steps": sum(r["steps"] for r in out)}
+    total |= {n: sum(r[n] for r in out) for n in names}
+    return [*out, total]
 
 
 def main() -> None:
@@ -76,6 +160,9 @@ def main() -> None:
     parser.add_argument("--method", default="ashita")
     parser.add_argument("--quick", action="store_true", help="houses of the quick suite")
     parser.add_argument("--json", default=None, help="write the figures as JSON here")
+    parser.add_argument(
+        "--attribute", action="store_true", help="split each variant's gap by hybrid scenes"
+    )
     args = parser.parse_args()
     method = get_method(args.method)
     suite = SuiteConfig(settings=(Setting.GT,))
@@ -147,6 +234,15 @@ def main() -> None:
                 }
             )
         print(f"# {name}: {seconds:.0f} s (render + frontend, cached parts excluded)", flush=True)
+        if args.attribute:
+            for r in _attribution(built, gt_cases, method, args.cache):
+                print(
+                    f"# {name} {r['house']:8s} correct of {r['steps']}: gt {r['gt']}, "
+                    f"gt less missed {r['gt-less-missed']}, rgbd clean features "
+                    f"{r['rgbd-clean-features']}, rgbd gt boxes {r['rgbd-gt-boxes']}, "
+                    f"rgbd {r['rgbd']}"
+                )
+                rows.append({"variant": name, "attribution": r})
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:
             json.dump(rows, f, indent=1)

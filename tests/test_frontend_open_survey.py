@@ -152,3 +152,42 @@ def test_render_cli_opens_containers(tmp_path):
             int(i) for k in range(len(sequence)) for i in np.unique(sequence.frame(k).instance)
         }
     assert 2 not in seen[False] and 2 in seen[True]  # the plate (instance 2) only when opened
+
+
+def test_fidelity_benchmark_pairs_seen_steps_by_position_across_houses():
+    import importlib.util
+    from pathlib import Path
+
+    from ashita.eval.metrics import GroundingScores, StepOutcome
+
+    spec = importlib.util.spec_from_file_location(
+        "frontend_fidelity", Path(__file__).parents[1] / "benchmarks" / "frontend_fidelity.py"
+    )
+    assert spec is not None and spec.loader is not None
+    fidelity = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(fidelity)
+
+    def scores(correct: list[bool], perceived: list[bool]) -> GroundingScores:
+        outcomes = tuple(
+            StepOutcome("t00.s0", "t00", k, False, True, c, p)
+            for k, (c, p) in enumerate(zip(correct, perceived, strict=True))
+        )
+        zero = dict.fromkeys(
+            ("tasks", "tasks_correct", "twin_steps", "twin_correct", "unpredicted"), 0
+        )
+        return GroundingScores(
+            steps=len(correct),
+            correct=sum(correct),
+            unique_steps=len(correct),
+            unique_correct=sum(correct),
+            unperceived=perceived.count(False),
+            outcomes=outcomes,
+            **zero,
+        )
+
+    # two houses' step "t00.s0": the reference is right in house A, wrong in house B
+    ours = GroundingScores.combine([scores([True], [True]), scores([False], [True])])
+    ref = GroundingScores.combine([scores([True], [True]), scores([False], [True])])
+    assert fidelity._seen(ours, ref) == (0.5, 0.5)  # keyed by step id it would give 0.0
+    with pytest.raises(ValueError):
+        fidelity._seen(ours, scores([True], [True]))
