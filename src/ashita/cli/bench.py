@@ -7,6 +7,7 @@ import os
 import sys
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 
 from ashita.backends.embedding import DEFAULT_ENCODER
@@ -59,7 +60,17 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "--ray-address", metavar="ADDR", help="an existing Ray cluster (default: start a local one)"
     )
     parser.add_argument(
-        "--methods", metavar="A,B,...", help="rows to run (default: all; see --list-methods)"
+        "--methods",
+        metavar="A,B,...",
+        help="rows to run (default: all but the opt-in ones, such as ashita-smollm2; "
+        "see --list-methods)",
+    )
+    parser.add_argument(
+        "--tasks-per-case",
+        type=int,
+        metavar="N",
+        help="only the first N tasks of every case, for every row (a documented subset for slow "
+        "rows such as ashita-smollm2; default all)",
     )
     parser.add_argument(
         "--modes",
@@ -78,7 +89,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "--llm-cache",
         type=Path,
         metavar="FILE",
-        help="SQLite LLM answer cache (default for network LLMs: OUT/llm-cache.sqlite)",
+        help="SQLite LLM answer cache (default for network LLMs and rows with their own model: "
+        "OUT/llm-cache.sqlite)",
     )
     parser.add_argument(
         "--encoder",
@@ -175,17 +187,29 @@ def _modes(text: str) -> tuple[Mode, ...]:
 
 def run(args: argparse.Namespace) -> int:
     from ashita.eval.cases import build_relational_suite, build_suite, write_suite
-    from ashita.eval.methods import METHODS, select_methods
+    from ashita.eval.methods import METHODS, describe, select_methods, split_available
     from ashita.eval.report import markdown, summarise, write_report
     from ashita.eval.runner import Executor, ModelSpec, run_grid
 
     if args.list_methods:
         for method in METHODS.values():
-            say(f"{method.name:20s} {method.description}")
+            say(describe(method))
         return 0
     if args.workers < 1:
         raise AshitaError(f"--workers must be at least 1, got {args.workers}")
-    methods = select_methods(args.methods)
+    tasks_per_case = getattr(args, "tasks_per_case", None)
+    if tasks_per_case is not None and tasks_per_case < 1:
+        raise AshitaError(f"--tasks-per-case must be at least 1, got {tasks_per_case}")
+    if tasks_per_case is not None and args.rgbd:
+        raise AshitaError("--tasks-per-case applies to the procedural suite; drop it or --rgbd")
+    methods, skipped = split_available(select_methods(args.methods))
+    if not methods:
+        raise AshitaError(
+            "no row of --methods can run here: "
+            + "; ".join(f"{m.name}: {why}" for m, why in skipped)
+        )
+    for method, why in skipped:
+        say(f"ashita: note: skipping row {method.name}: {why}", file=sys.stderr)
     modes = _modes(args.modes)
     out: Path = args.out
     if out.exists() and not out.is_dir():
@@ -203,15 +227,19 @@ def run(args: argparse.Namespace) -> int:
         )
     built = _rgbd_cases(args, rgbd)
     cases += [case for case, _ in built]
+    if tasks_per_case is not None:
+        cases = [replace(case, tasks=case.tasks[:tasks_per_case]) for case in cases]
     write_suite(cases, out / "cases")
     llm_cache = args.llm_cache
     if llm_cache is None and args.llm != "offline":
         llm_cache = out / "llm-cache.sqlite"
+    row_cache = args.llm_cache or out / "llm-cache.sqlite"
     models = ModelSpec(
         llm=args.llm,
         encoder=args.encoder,
         llm_cache=None if llm_cache is None else str(llm_cache),
         llm_base_url=args.llm_base_url,
+        row_llm_cache=str(row_cache) if any(m.llm is not None for m in methods) else None,
     )
     grid = run_grid(
         cases,
@@ -235,6 +263,9 @@ def run(args: argparse.Namespace) -> int:
         "workers": args.workers,
         "cpus": os.cpu_count(),
         "total_seconds": time.perf_counter() - start,
+        "tasks_per_case": tasks_per_case,
+        "skipped": [{"method": m.name, "reason": why} for m, why in skipped],
+        "opt_in_not_run": _opt_in_not_run(METHODS.values(), methods, skipped),
     }
     report = summarise(grid, cases, methods, meta)
     write_report(report, out)
@@ -259,6 +290,21 @@ def run(args: argparse.Namespace) -> int:
         out, {"command": "bench"}, [*REPORT_FILES, *frontend_files, "config.json", "cases"]
     )
     return failure_exit(report.errors, out)
+
+
+def _opt_in_not_run(registered, methods, skipped) -> list[dict[str, str]]:
+    """Opt-in rows this run neither ran nor skipped, with what they use (and why not here)."""
+    named = {m.name for m in methods} | {m.name for m, _ in skipped}
+    out = []
+    for method in registered:
+        if method.default or method.name in named:
+            continue
+        notes = [] if method.llm is None else [f"llm {method.llm}"]
+        reason = method.skip_reason()
+        if reason is not None:
+            notes.append(f"skipped here: {reason}")
+        out.append({"method": method.name, "note": "; ".join(notes) or method.description})
+    return out
 
 
 def failure_exit(errors: Sequence[dict], out: Path) -> int:

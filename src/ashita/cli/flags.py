@@ -317,8 +317,18 @@ def preset_settings(name: str) -> PipelineConfig:
     from ashita.eval.methods import METHODS, PipelineMethod
 
     method = METHODS.get(name)
+    if method is not None and method.llm is not None:
+        # a row with its own model: its settings are another preset's, its LLM is --llm's business
+        raise ConfigError(
+            f"preset '{name}' is a benchmark row with its own LLM: use --llm {method.llm} "
+            "(and the default settings)"
+        )
     if method is None or not isinstance(method.predict, PipelineMethod):
-        known = [n for n, m in METHODS.items() if isinstance(m.predict, PipelineMethod)]
+        known = [
+            n
+            for n, m in METHODS.items()
+            if isinstance(m.predict, PipelineMethod) and m.llm is None
+        ]
         raise ConfigError(f"unknown preset '{name}' (known: {', '.join(known)})")
     return method.predict.config
 

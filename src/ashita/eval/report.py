@@ -4,6 +4,11 @@ Grounding table: s-acc, t-acc, s-acc on steps whose target has a twin in another
 others. Task-analysis table: s-rec, s-prec, t-acc. Scores are summed over the cases of a setting
 (`GroundingScores.combine`, `TaskAnalysisScores.combine`) before the rates are taken, as in the paper.
 A failed cell scores as an empty prediction (every step wrong, every task a failure).
+
+What a row cost: its method seconds, seconds per task in each mode, and for an LLM that keeps usage
+(a llama.cpp model, an OpenAI-compatible server) its requests, answers from the answer cache,
+questions handed to the offline fallback and tokens per second (`cost_summary`). Rows skipped because
+this machine lacks what they need, and opt-in rows not named, are listed with the reason.
 """
 
 from __future__ import annotations
@@ -11,7 +16,7 @@ from __future__ import annotations
 import io
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -57,6 +62,12 @@ class Row:
     """Task analysis under the target-based criterion (a subtask grounds to its target's object)."""
     calibration: dict[str, Any] | None = None
     """Confidence vs correctness of steps, tasks and items (`confidence_records`)."""
+    tasks: int = 0
+    """Tasks over the setting's cases (for seconds per task)."""
+    seconds_by_mode: dict[str, float] = field(default_factory=dict)
+    """Summed method wall time per mode (`Mode.value`)."""
+    llm_usage: dict[str, float] | None = None
+    """What the row's LLM did over its cells (`sum_usage`), None for an LLM that reports nothing."""
 
 
 @dataclass(frozen=True)
@@ -91,7 +102,13 @@ class BenchReport:
                 if r.calibration is not None
             ],
             "timing": [
-                {"setting": r.setting, "method": r.method, "seconds": r.seconds, "cases": r.cases}
+                {
+                    "setting": r.setting,
+                    "method": r.method,
+                    "seconds": r.seconds,
+                    "cases": r.cases,
+                    **cost_summary(r),
+                }
                 for r in self.rows
             ],
             "per_case": list(self.per_case),
@@ -119,6 +136,8 @@ def summarise(
             records = _empty_records()
             failures = 0
             seconds = 0.0
+            by_mode: dict[str, float] = {}
+            usages: list[dict[str, float] | None] = []
             for name in names:
                 case = by_name[name]
                 entry: dict[str, Any] = {"case": name, "setting": setting, "method": method.name}
@@ -127,6 +146,8 @@ def summarise(
                     if cell is None:
                         continue
                     seconds += cell.seconds
+                    by_mode[mode.value] = by_mode.get(mode.value, 0.0) + cell.seconds
+                    usages.append(cell.llm_usage)
                     predicted = cell.hierarchy if cell.hierarchy is not None else TaskHierarchy()
                     if cell.error is not None:
                         failures += 1
@@ -168,6 +189,9 @@ def summarise(
                         TaskAnalysisScores.combine(tt_scores) if tt_scores else None
                     ),
                     calibration=records if any(records.values()) else None,
+                    tasks=sum(len(by_name[name].tasks) for name in names),
+                    seconds_by_mode=by_mode,
+                    llm_usage=sum_usage(usages),
                 )
             )
     info = {
@@ -256,19 +280,131 @@ def markdown(report: BenchReport) -> str:
             "object is (INTERFACES item 1). C/I/M: strict counts."
         )
     parts.extend(calibration_markdown(report))
-    parts.append("\n## Method time (s, summed over cases and modes)\n")
-    parts.append(
-        _table(
-            ["setting", "method", "seconds", "failed cells"],
-            [[r.setting, r.method, f"{r.seconds:.1f}", str(r.failures)] for r in report.rows],
-        )
-    )
+    parts.extend(cost_markdown(report))
+    parts.extend(skipped_markdown(report.meta))
     meta = report.meta
     parts.append(
         f"\nRates in %, micro-averaged over cases. {meta['cells']} cells "
         f"({meta['computed']} computed, {meta['cached']} cached), wall {meta['wall_seconds']:.1f} s."
     )
     return "\n".join(parts) + "\n"
+
+
+def sum_usage(usages: Sequence[dict[str, float] | None]) -> dict[str, float] | None:
+    """The cells' LLM usage added up (None when no cell's LLM reported any)."""
+    known = [u for u in usages if u is not None]
+    if not known:
+        return None
+    names = dict.fromkeys(name for u in known for name in u)
+    return {name: float(sum(u.get(name, 0.0) for u in known)) for name in names}
+
+
+def _rate(tokens: float, seconds: float) -> float | None:
+    return round(tokens / seconds, 2) if seconds > 0 and tokens > 0 else None
+
+
+def cost_summary(row: Row) -> dict[str, Any]:
+    """Seconds per task in each mode and, for an LLM that reports usage, requests and tokens/s.
+
+    Tokens per second are llama.cpp's own generation and prompt-processing rates where the model
+    reports them, else completion tokens over the seconds in the model (a server's whole requests).
+    Answers served by the answer cache cost no model time and are counted apart (`cache_hits`).
+    """
+    out: dict[str, Any] = {
+        "tasks": row.tasks,
+        "seconds_per_task": {
+            mode: (value / row.tasks if row.tasks else None)
+            for mode, value in row.seconds_by_mode.items()
+        },
+    }
+    u = row.llm_usage
+    if u is None:
+        return out
+    generation = _rate(u.get("generated_tokens", 0.0), u.get("generation_seconds", 0.0))
+    if generation is None:
+        generation = _rate(u.get("completion_tokens", 0.0), u.get("seconds", 0.0))
+    out["llm"] = {
+        "requests": int(u.get("requests", 0)),
+        "cache_hits": int(u.get("cache_hits", 0)),
+        "fallbacks": int(u.get("fallbacks", 0)),
+        "prompt_tokens": int(u.get("prompt_tokens", 0)),
+        "completion_tokens": int(u.get("completion_tokens", 0)),
+        "seconds": round(u.get("seconds", 0.0), 3),
+        "generation_tokens_per_s": generation,
+        "prompt_tokens_per_s": _rate(
+            u.get("prompt_eval_tokens", 0.0), u.get("prompt_eval_seconds", 0.0)
+        ),
+    }
+    return out
+
+
+def cost_markdown(report: BenchReport) -> list[str]:
+    """The method time table: seconds, seconds per task per mode, the LLM's requests and tokens/s."""
+    lines = []
+    for r in report.rows:
+        cost = cost_summary(r)
+        per_task = cost["seconds_per_task"]
+        llm = cost.get("llm")
+
+        def sec(mode: Mode, per_task: dict = per_task) -> str:
+            value = per_task.get(mode.value)
+            return "–" if value is None else f"{value:.2f}"
+
+        def num(value: Any) -> str:
+            return "–" if value is None else f"{value:.1f}"
+
+        lines.append(
+            [
+                r.setting,
+                r.method,
+                f"{r.seconds:.1f}",
+                sec(Mode.GROUNDING),
+                sec(Mode.TASK_ANALYSIS),
+                "–" if llm is None else f"{llm['requests']} ({llm['cache_hits']} cached)",
+                "–" if llm is None else num(llm["generation_tokens_per_s"]),
+                "–" if llm is None else num(llm["prompt_tokens_per_s"]),
+                "–" if llm is None else str(llm["fallbacks"]),
+                str(r.failures),
+            ]
+        )
+    header = [
+        "setting",
+        "method",
+        "seconds",
+        "s/task grounding",
+        "s/task HTA",
+        "LLM requests",
+        "gen tokens/s",
+        "prompt tokens/s",
+        "fallbacks",
+        "failed cells",
+    ]
+    return [
+        "\n## Method time (s, summed over cases and modes; per task: over the setting's tasks)\n",
+        _table(header, lines),
+        "\nLLM columns for models that report usage (llama.cpp, OpenAI-compatible servers): "
+        "requests to the model (answers served by the answer cache in brackets, which cost no "
+        "model time), generation and prompt-processing tokens/s, questions answered by the "
+        "offline fallback. Seconds are as measured when a cell was computed (cached cells keep "
+        "theirs).",
+    ]
+
+
+def skipped_markdown(meta: dict[str, Any]) -> list[str]:
+    """Rows named but skipped on this machine (with why), and opt-in rows this run did not name."""
+    parts = []
+    skipped = meta.get("skipped") or []
+    if skipped:
+        parts.append("\n## Rows skipped\n")
+        parts.extend(f"- {s['method']}: {s['reason']}" for s in skipped)
+    opt_in = meta.get("opt_in_not_run") or []
+    if opt_in:
+        parts.append(
+            "\nOpt-in rows not in this run (name them in --methods): "
+            + "; ".join(f"{o['method']} ({o['note']})" for o in opt_in)
+            + "."
+        )
+    return parts
 
 
 def plot(report: BenchReport, path: str | os.PathLike) -> None:

@@ -12,6 +12,11 @@ A method that fails on a cell is recorded with its error, scored as an empty pre
 cached: an `AshitaError` (an LLM answer that stays invalid, a scene with nothing to ground) is a
 method failure; any other exception is a crash (a bug), kept with its traceback, and the other
 cells still run.
+
+A row with its own LLM (`Method.llm`) runs its cells with that model (`method_models`; its answers
+through `ModelSpec.row_llm_cache`), and every cell records what its LLM did (`llm_usage`: model
+requests, tokens, seconds in the model, answers served by the answer cache, fallbacks), so a report
+can give seconds per task and tokens per second.
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ import time
 import traceback
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import Enum
 from pathlib import Path
 from typing import Any
@@ -68,6 +73,8 @@ class ModelSpec:
     """SQLite answer cache for the LLM (shared by all workers), None for none."""
     llm_base_url: str | None = None
     """OpenAI-compatible server for `openai:` specs."""
+    row_llm_cache: str | None = None
+    """SQLite answer cache of rows that bring their own LLM (`Method.llm`); None: `llm_cache`."""
 
 
 @dataclass(frozen=True)
@@ -99,6 +106,8 @@ class Cell:
     traceback: str | None = None
     cached: bool = False
     """Read from the cache rather than computed in this run."""
+    llm_usage: dict[str, Any] | None = None
+    """What the cell's LLM did while it ran (`usage_delta`); None for an LLM that reports nothing."""
 
 
 @dataclass(frozen=True)
@@ -162,6 +171,19 @@ def cell_key(digest: str, method: Method, mode: Mode, models: ModelSpec, llm_id:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
+def method_models(method: Method, models: ModelSpec) -> ModelSpec:
+    """The models of `method`'s cells: the run's, or its own LLM (with the rows' answer cache)."""
+    if method.llm is None:
+        return models
+    return replace(
+        models,
+        llm=method.llm,
+        llm_base_url=None,
+        llm_cache=models.row_llm_cache or models.llm_cache,
+        row_llm_cache=None,
+    )
+
+
 def make_jobs(
     cases: Sequence[BenchmarkCase],
     methods: Sequence[Method],
@@ -172,14 +194,16 @@ def make_jobs(
     names = [m.name for m in methods]
     if len(set(names)) != len(names):
         raise AshitaError(f"methods named twice in {names}")
-    llm_id = llm_identity(models)
+    own = {m.name: method_models(m, models) for m in methods}
+    llm_ids = {spec: llm_identity(spec) for spec in dict.fromkeys(own.values())}
     jobs = []
     for case in cases:
         digest = case_digest(case)
         for method in methods:
+            spec = own[method.name]
             for mode in modes:
-                key = cell_key(digest, method, Mode(mode), models, llm_id)
-                jobs.append(Job(key, case, method, Mode(mode), models))
+                key = cell_key(digest, method, Mode(mode), spec, llm_ids[spec])
+                jobs.append(Job(key, case, method, Mode(mode), spec))
     return jobs
 
 
@@ -202,9 +226,56 @@ def _models(spec: ModelSpec) -> tuple[LLM, TextEncoder]:
     return _MODELS[spec]
 
 
+_USAGE_COUNTERS = (
+    "requests",
+    "prompt_tokens",
+    "completion_tokens",
+    "seconds",
+    "prompt_eval_tokens",
+    "prompt_eval_seconds",
+    "generated_tokens",
+    "generation_seconds",
+)
+
+
+def usage_counters(llm: Any) -> dict[str, float] | None:
+    """The running totals of what `llm` did: model usage (a llama.cpp model's `usage`), answers the
+    answer cache served and questions handed to the fallback; None for an LLM that keeps none."""
+    usage = None
+    hits = fallbacks = None
+    layer = llm
+    for _ in range(16):  # wrappers (guided, cached) hold the model as `inner`
+        if fallbacks is None and isinstance(getattr(layer, "fallbacks", None), list):
+            fallbacks = len(layer.fallbacks)
+        if hits is None and isinstance(getattr(layer, "hits", None), int):
+            hits = layer.hits
+        found = layer.__dict__.get("usage") if hasattr(layer, "__dict__") else None
+        if usage is None and found is not None and hasattr(found, "requests"):
+            usage = found
+        if not hasattr(layer, "inner"):
+            break
+        layer = layer.inner
+    if usage is None:
+        return None
+    out = {name: float(getattr(usage, name, 0) or 0) for name in _USAGE_COUNTERS}
+    out["cache_hits"] = float(hits or 0)
+    out["fallbacks"] = float(fallbacks or 0)
+    return out
+
+
+def usage_delta(
+    before: dict[str, float] | None, after: dict[str, float] | None
+) -> dict[str, float] | None:
+    """What happened between two `usage_counters` readings (None when the LLM keeps none)."""
+    if before is None or after is None:
+        return None
+    return {name: after[name] - before.get(name, 0.0) for name in after}
+
+
 def run_job(job: Job) -> dict[str, Any]:
     """Run one cell; returns its cache record (JSON-able)."""
     llm, encoder = _models(job.models)
+    counters = usage_counters(llm)
     start = time.perf_counter()
     hierarchy: TaskHierarchy | None = None
     error = trace = None
@@ -229,6 +300,7 @@ def run_job(job: Job) -> dict[str, Any]:
         "crashed": crashed,
         "traceback": trace,
         "hierarchy": None if hierarchy is None else hierarchy.to_json(),
+        "llm_usage": usage_delta(counters, usage_counters(llm)),
     }
 
 
@@ -245,6 +317,7 @@ def _cell(record: dict[str, Any], cached: bool) -> Cell:
         crashed=bool(record.get("crashed", False)),
         traceback=record.get("traceback"),
         cached=cached,
+        llm_usage=record.get("llm_usage"),
     )
 
 
@@ -374,6 +447,8 @@ def _expected_cost(job: Job) -> float:
     from ashita.eval.methods import PipelineMethod
 
     weight = 10.0 if isinstance(job.method.predict, PipelineMethod) else 1.0
+    if job.method.llm is not None:  # a local model: seconds per question
+        weight *= 100.0
     if job.mode is Mode.TASK_ANALYSIS:
         weight *= 3.0
     return weight * len(job.case.primitives) ** 2

@@ -153,11 +153,14 @@ class CachedLLM:
         # The key may carry more than the spec (the offline reasoner's knowledge version).
         self.key_spec: str = getattr(inner, "cache_spec", inner.spec)
         self._served: set[str] = set()  # keys answered from the cache: nothing new to store
+        self.hits = 0
+        """Answers served from the cache so far (for reports)."""
 
     def answer(self, query: Query) -> str:
         stored = self.cache.get(self.key_spec, query)
         if stored is not None:
             self._served.add(cache_key(self.key_spec, query))
+            self.hits += 1
             return stored
         return self.inner.answer(query)
 
