@@ -828,6 +828,7 @@ COMMAND_OPTIONS: dict[str, dict[str, tuple[list[str], list[str]]]] = {
         "--workers": (["1"], ["0", "-3", "5000", "x"]),
         "--modes": (["grounding"], ["both", "", ",", "grounding,x"]),
         "--methods": (["nearest-embedding"], ["nope", ",", "nope,nearest-embedding"]),
+        "--tasks-per-case": (["1", "2"], ["0", "-1", "x", "1.5"]),
         "--encoder": ([ENCODER], ["nope:x", "", "x:"]),
         "--executor": (["local"], ["spark"]),
     },
