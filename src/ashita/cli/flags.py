@@ -325,9 +325,7 @@ def preset_settings(name: str) -> PipelineConfig:
         )
     if method is None or not isinstance(method.predict, PipelineMethod):
         known = [
-            n
-            for n, m in METHODS.items()
-            if isinstance(m.predict, PipelineMethod) and m.llm is None
+            n for n, m in METHODS.items() if isinstance(m.predict, PipelineMethod) and m.llm is None
         ]
         raise ConfigError(f"unknown preset '{name}' (known: {', '.join(known)})")
     return method.predict.config
