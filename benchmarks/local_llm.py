@@ -11,6 +11,10 @@ so the full grid (24 cases x 8 tasks) would take many hours: the subset is the p
 says which one it was. Seed 1 is the dev suite for choosing the default (the reported suite is seed
 0). Cells and LLM answers are cached under OUT, so a rerun resumes. Writes OUT/local-llm.md and
 OUT/local-llm.json.
+
+The benchmark table itself has the bundled model's row too: `ashita bench --quick --methods
+ashita,ashita-smollm2 --tasks-per-case N` (the same pipeline and model, with seconds per task and
+tokens/s in its method-time table); this script remains for any `--llm` and for its subset of houses.
 """
 
 from __future__ import annotations
