@@ -20,7 +20,8 @@ cached under --cache, so a rerun only prints.
 --attribute splits each variant's gap per house by grounding hybrid scenes: the gt scene without
 the objects the frontend missed (the context they take away), the frontend's primitives with
 their objects' clean text features (the per-view feature noise of gt-text features), and with
-their objects' ground-truth boxes (the geometry).
+their objects' ground-truth boxes (the geometry). --orders N grounds the gt scene with its
+primitives in N other orders: the grounding's own noise floor.
 """
 
 from __future__ import annotations
@@ -152,6 +153,35 @@ def _attribution(built, gt_cases, method, cache: str) -> list[dict]:
     return [*out, total]
 
 
+def _order_floor(gt_cases, method, cache: str, orders: int) -> list[dict]:
+    """Correct steps per house on the gt scene and on it with its primitives permuted (seeds
+    1..orders): what the grounding's order sensitivity alone moves."""
+    permuted = []
+    for case in gt_cases:
+        for seed in range(1, orders + 1):
+            order = np.random.default_rng(seed).permutation(len(case.primitives))
+            permuted.append(
+                replace(
+                    case,
+                    name=f"{case.name}-order{seed}",
+                    primitives=case.primitives.subset(order),
+                    primitive_to_object=case.primitive_to_object[order],
+                )
+            )
+    grid = run_grid([*gt_cases, *permuted], [method], (Mode.GROUNDING,), cache_dir=f"{cache}/cells")
+    out = []
+    for case in gt_cases:
+        mine = [case, *(c for c in permuted if c.house == case.house)]
+        correct = [
+            score_grounding_case(
+                grid.cell(c.name, method.name, Mode.GROUNDING).hierarchy, c
+            ).correct
+            for c in mine
+        ]
+        out.append({"house": case.house, "correct": correct})
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--houses", type=int, default=3)
@@ -162,6 +192,13 @@ def main() -> None:
     parser.add_argument("--json", default=None, help="write the figures as JSON here")
     parser.add_argument(
         "--attribute", action="store_true", help="split each variant's gap by hybrid scenes"
+    )
+    parser.add_argument(
+        "--orders",
+        type=int,
+        default=0,
+        metavar="N",
+        help="noise floor: ground the gt scene with its primitives in N other (seeded) orders",
     )
     args = parser.parse_args()
     method = get_method(args.method)
@@ -243,6 +280,10 @@ def main() -> None:
                     f"rgbd {r['rgbd']}"
                 )
                 rows.append({"variant": name, "attribution": r})
+    if args.orders > 0:
+        for row in _order_floor(gt_cases, method, args.cache, args.orders):
+            print(f"# gt scene in other orders {row['house']:8s} correct {row['correct']}")
+            rows.append({"variant": "gt-orders", **row})
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:
             json.dump(rows, f, indent=1)
