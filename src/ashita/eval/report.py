@@ -621,7 +621,10 @@ def plot_reliability(report: BenchReport, path: str | os.PathLike) -> None:
             ax.set_xlabel("confidence")
             ax.set_ylabel("accuracy")
             ax.set_title(f"{level} ({setting})")
-            ax.legend(fontsize=6, loc="upper left")
+            if ax.get_legend_handles_labels()[1]:
+                ax.legend(fontsize=6, loc="upper left")
+            else:
+                ax.text(0.5, 0.5, "no records", ha="center", va="center", fontsize=8)
     fig.tight_layout()
     buffer = io.BytesIO()
     try:
