@@ -172,6 +172,14 @@ def test_keep_most_confident_prunes_the_rest_top_level_first():
     assert list(nodes) == [1, 3, 5, 7]
 
 
+def test_keep_most_confident_prefers_a_node_with_primitives():
+    # Node 0 is more confident but was emptied (no children, no primitives): node 1 stands.
+    table = NodeTable(
+        enumerate([node(1, 0, [], mass=0.9), node(1, 0, [1], mass=0.1, primitives=[1])])
+    )
+    assert list(keep_most_confident(table, [np.array([0.5, 0.5])])) == [1]
+
+
 def test_keep_most_confident_breaks_ties_by_key():
     table = NodeTable(enumerate([node(1, 0, [0]), node(1, 0, [1])]))
     assert list(keep_most_confident(table, [np.array([0.5, 0.5])])) == [0]

@@ -274,15 +274,17 @@ def prune_null(nodes: NodeTable, null_rows: Mapping[int, set[int]]) -> NodeTable
 
 def keep_most_confident(nodes: NodeTable, marginals: list[np.ndarray]) -> NodeTable:
     """A new table keeping per entity only its most confident node (and what hangs under it), top
-    level first; ties go to the lower key.
+    level first; ties go to the lower key. A node that holds primitives wins over one left without
+    any by the merge or null pruning, however confident: that one has no position, and keeping it
+    would leave its entity ungrounded once primitive pruning removes it.
 
     marginals[k - 1]: p(t_k) of level k (the confidence denominator).
     """
     for level in reversed(nodes.levels()):
-        best: dict[int, tuple[float, int]] = {}
+        best: dict[int, tuple[tuple[bool, float], int]] = {}
         for k in nodes.at_level(level):
             node = nodes[k]
-            conf = confidence(node, marginals[level - 1])
+            conf = (bool(node.primitives), confidence(node, marginals[level - 1]))
             if node.label not in best or conf > best[node.label][0]:
                 best[node.label] = (conf, k)
         keep = {k for _, k in best.values()}
