@@ -161,3 +161,57 @@ def test_touching_pairs_is_the_dense_box_overlap():
             lo[None, :, :] <= hi[:, None, :], axis=2
         )
         np.testing.assert_array_equal(touching_pairs(lo, hi).toarray(), dense)
+
+
+def _choose_one_centre_at_a_time(unary, positions, config, groups):
+    """The exhaustive centre search as first written: one best_given call per centre."""
+    scale = 2 * config.sigma**2
+
+    def best_given(centre):
+        scores = [
+            u - np.minimum(np.sum((pos - centre) ** 2, axis=1) / scale, config.cap)
+            for u, pos in zip(unary, positions, strict=True)
+        ]
+        picks = [int(np.argmax(score)) for score in scores]
+        if config.distinct_twins:
+            taken: dict[int, set[int]] = {}
+            order = sorted(range(len(scores)), key=lambda i: (-float(scores[i].max()), i))
+            for i in order:
+                used = taken.setdefault(groups[i], set())
+                free = [k for k in np.argsort(-scores[i], kind="stable").tolist() if k not in used]
+                picks[i] = free[0] if free else picks[i]
+                used.add(picks[i])
+        return picks, float(sum(score[k] for score, k in zip(scores, picks, strict=True)))
+
+    centres = np.concatenate(positions, axis=0)
+    best_picks, best_total = best_given(centres[0])
+    for centre in centres[1:]:
+        picks, total = best_given(centre)
+        if total > best_total + 1e-12:
+            best_picks, best_total = picks, total
+    for _ in range(config.refine_steps):
+        centre = np.mean([positions[i][k] for i, k in enumerate(best_picks)], axis=0)
+        picks, total = best_given(centre)
+        if total <= best_total + 1e-12:
+            break
+        best_picks, best_total = picks, total
+    return best_picks, best_total
+
+
+def test_vectorised_centre_search_equals_one_centre_at_a_time():
+    rng = np.random.default_rng(3)
+    for trial in range(40):
+        n_items = int(rng.integers(1, 6))
+        sizes = rng.integers(1, 300 if trial % 4 == 0 else 12, size=n_items)
+        # Twins (same group) share their instances, as same-named items do.
+        groups = [int(g) for g in rng.integers(0, max(1, n_items - 1), size=n_items)]
+        first: dict[int, int] = {}
+        positions, unary = [], []
+        for i, size in enumerate(sizes):
+            j = first.setdefault(groups[i], i)
+            pos = positions[j] if j < i else rng.uniform(0, 20, size=(int(size), 3))
+            positions.append(pos)
+            unary.append(np.log(rng.dirichlet(np.ones(pos.shape[0]))))
+        config = ContextConfig(distinct_twins=bool(trial % 3))
+        expected = _choose_one_centre_at_a_time(unary, positions, config, groups)
+        assert choose_instances(unary, positions, config, groups) == expected

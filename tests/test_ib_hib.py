@@ -431,3 +431,62 @@ def test_settle_settings_are_checked():
         HIBConfig(settle_iters=0)
     with pytest.raises(AshitaError):
         HIBConfig(settle_tol=-1.0)
+
+
+# --- sparse maps (float32 logits, large problems) -----------------------------------------------
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_sparse_maps_give_the_dense_float32_solution(monkeypatch, seed):
+    import ashita.ib.hib as hib
+
+    relevance, chain = realistic_problem(n=150, seed=seed)
+    dense = solve_hib(relevance, chain, config=HIBConfig(beta=10))
+    monkeypatch.setattr(hib, "SPARSE_MIN_ELEMS", 0)  # every map sparse, every update full
+    monkeypatch.setattr(hib, "DENSE_FRACTION", 1.0)
+    full = solve_hib(relevance, chain, config=HIBConfig(beta=10))
+    # The same entries, summed in another order: equal up to rounding, same partitions.
+    assert_same_solution(full, dense, atol=1e-9)
+    np.testing.assert_allclose(full.objective, dense.objective, atol=1e-9, rtol=0)
+
+
+def test_candidate_restricted_updates_keep_the_partitions(monkeypatch):
+    import ashita.ib.hib as hib
+
+    relevance, chain = realistic_problem(n=150, seed=3)
+    dense = solve_hib(relevance, chain, config=HIBConfig(beta=10))
+    monkeypatch.setattr(hib, "SPARSE_MIN_ELEMS", 0)
+    monkeypatch.setattr(hib, "DENSE_FRACTION", 1.0)
+    monkeypatch.setattr(hib, "FULL_UPDATE_ELEMS", 150 * 60)  # the first iterations: candidates only
+    monkeypatch.setattr(hib, "_CANDIDATE_ROWS", 16)
+    restricted = solve_hib(relevance, chain, config=HIBConfig(beta=10))
+    assert restricted.converged
+    assert partition_agreement(composed_labels(restricted), composed_labels(dense)) >= 0.99
+    for level in restricted.levels:
+        np.testing.assert_allclose(level.p_s_given_prev.sum(axis=1), 1.0, atol=1e-9)
+
+
+def test_a_sparse_map_buries_dying_clusters_like_a_dense_one():
+    from scipy import sparse
+
+    import ashita.ib.hib as hib
+
+    rng = np.random.default_rng(5)
+    probs = rng.dirichlet(np.full(7, 0.3), size=9)
+    probs[4] = [0.5, 0.5, 0, 0, 0, 0, 0]  # feeds only dying clusters: gets the prior
+    mass_below = rng.dirichlet(np.ones(9))
+    dying = np.zeros(7, dtype=bool)
+    dying[[0, 1]] = True
+    states = []
+    for matrix in (probs.copy(), sparse.csr_matrix(probs)):
+        state = hib._State(
+            (rng.dirichlet(np.ones(3), size=9),), [], mass_below, 10.0, KLDirection.PAPER
+        )
+        state.maps[1] = matrix
+        state.mass[1] = mass_below @ probs
+        state.bury(1, dying)
+        states.append(state)
+    dense_state, sparse_state = states
+    np.testing.assert_allclose(sparse_state.maps[1].toarray(), dense_state.maps[1], atol=1e-15)
+    np.testing.assert_allclose(sparse_state.mass[1], dense_state.mass[1], atol=1e-15)
+    np.testing.assert_allclose(sparse_state.row_plogp[1], dense_state.row_plogp[1], atol=1e-15)

@@ -259,8 +259,13 @@ def choose_instances(
 
     centres = np.concatenate(positions, axis=0)
     best_picks, best_total = best_given(centres[0])
-    for centre in centres[1:]:
-        picks, total = best_given(centre)
+    for index, (picks, total) in enumerate(
+        _scan_centres(unary, positions, config, groups, centres)
+    ):
+        if index == 0:
+            continue
+        if total is None:  # twins took the same instance here: the greedy choice decides
+            picks, total = best_given(centres[index])
         if total > best_total + 1e-12:
             best_picks, best_total = picks, total
     for _ in range(config.refine_steps):
@@ -270,6 +275,48 @@ def choose_instances(
             break
         best_picks, best_total = picks, total
     return best_picks, best_total
+
+
+#: Candidate centres scored together by `_scan_centres` (bounds its (centres, instances) blocks).
+_CENTRE_BLOCK = 256
+
+
+def _scan_centres(
+    unary: list[np.ndarray],
+    positions: list[np.ndarray],
+    config: ContextConfig,
+    groups: list[int],
+    centres: np.ndarray,
+):
+    """`choose_instances`'s best_given for every centre, vectorised over blocks of centres.
+
+    Yields (picks, total) per centre in order, equal to best_given's (same floating-point
+    operations in the same order): each item's best instance, and the sum of their scores in item
+    order. Where `distinct_twins` and two items of one group would take the same instance, the
+    greedy assignment decides: (None, None) is yielded and the caller runs best_given.
+    """
+    scale = 2 * config.sigma**2
+    shared = [i for i in range(len(unary)) if groups.count(groups[i]) > 1]
+    for start in range(0, centres.shape[0], _CENTRE_BLOCK):
+        block = centres[start : start + _CENTRE_BLOCK]
+        total = np.zeros(block.shape[0])
+        picks = np.empty((len(unary), block.shape[0]), dtype=np.int64)
+        for i, (u, pos) in enumerate(zip(unary, positions, strict=True)):
+            squared = np.sum((pos[None, :, :] - block[:, None, :]) ** 2, axis=2)
+            score = u[None, :] - np.minimum(squared / scale, config.cap)
+            picks[i] = np.argmax(score, axis=1)
+            total = total + score[np.arange(block.shape[0]), picks[i]]
+        clash = np.zeros(block.shape[0], dtype=bool)
+        if config.distinct_twins and shared:
+            for a in shared:
+                for b in shared:
+                    if a < b and groups[a] == groups[b]:
+                        clash |= picks[a] == picks[b]
+        for c in range(block.shape[0]):
+            if clash[c]:
+                yield None, None
+            else:
+                yield [int(v) for v in picks[:, c]], float(total[c])
 
 
 def choice_posteriors(

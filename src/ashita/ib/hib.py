@@ -35,6 +35,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import Any, TypeAlias
 
 import numpy as np
 from scipy import sparse
@@ -363,6 +364,17 @@ def validate_problem(
             raise AshitaError("p_x must be non-negative, finite and sum to 1")
 
 
+#: A map p(s_k|s_{k-1}) over active clusters: a dense np.ndarray, or a scipy.sparse.csr_matrix
+#: when large under float32 logits (`_State._update_sparse`). (Any: scipy has no type stubs.)
+Map: TypeAlias = Any
+#: Maps with at least this many entries (members x clusters) are kept sparse under float32 logits.
+SPARSE_MIN_ELEMS = 1 << 20
+#: Sparse updates over more entries than this take their candidate clusters from the previous map.
+FULL_UPDATE_ELEMS = 1 << 24
+#: A sparse update whose first row block keeps more than this fraction of its entries is dense.
+DENSE_FRACTION = 0.5
+# Rows per block of a candidate-restricted sparse update.
+_CANDIDATE_ROWS = 128
 # Stand-in for log(0) of a dead cluster's mass: exp() of it is an exact 0 and 0 * it is 0, not NaN.
 _DEAD_LOG = -1e300
 # Elements of one row block of the softmax: bounds the logits buffer (4 MB), not slower than one block.
@@ -417,7 +429,7 @@ class _State:
             [beta * (safe_log(members) if self.paper else members), np.ones((n_x, 1))], axis=1
         ).astype(self.dtype)
         # None: the identity of the Kronecker start, never formed (N x N) until needed.
-        self.maps: list[np.ndarray | None] = [np.zeros((0, 0))] + [None] * self.n
+        self.maps: list[Map | None] = [np.zeros((0, 0))] + [None] * self.n
         self.group = [np.arange(n_x) for _ in range(self.n + 1)]
         self.share = [np.ones(n_x) for _ in range(self.n + 1)]
         self.mass: list[np.ndarray] = [p_x] * (self.n + 1)
@@ -440,23 +452,34 @@ class _State:
             below = np.concatenate([below, self.mass[j - 1][:, None]], axis=1)
             # (below^T @ map)^T: BLAS is faster on this orientation than on map^T @ below.
             below_t = np.ascontiguousarray(below.T)
-            both = below_t.copy() if self.maps[j] is None else below_t @ self.maps[j]
+            both = below_t.copy() if self.maps[j] is None else _left_product(below_t, self.maps[j])
             dying = (both[-1] > 0) & (both[-1] < MASS_FLOOR)
             if dying.any():
                 self.mass[j] = both[-1]
                 self.bury(j, dying)
-                both = below_t @ self.maps[j]
+                both = _left_product(below_t, self.maps[j])
             self.mass[j] = both[-1]
             self.joint[j] = both[:-1].T
             self.q[j] = self.joint[j] / np.maximum(self.mass[j], LOG_FLOOR)[:, None]
 
-    def dense_map(self, j: int) -> np.ndarray:
-        """maps[j], formed if it is still the identity."""
+    def dense_map(self, j: int) -> Map:
+        """maps[j], formed if it is still the identity (sparse where maps may be sparse)."""
         matrix = self.maps[j]
         if matrix is None:
-            matrix = np.eye(self.mass[j - 1].shape[0])
+            size = self.mass[j - 1].shape[0]
+            matrix = (
+                sparse.identity(size, format="csr")
+                if self._sparse_size(size, size)
+                else np.eye(size)
+            )
             self.maps[j] = matrix
         return matrix
+
+    def _sparse_size(self, n_members: int, n_clusters: int) -> bool:
+        """Whether a map of this shape is kept sparse: float32 logits (entries below exp(-80) of
+        their row's largest are exact zeros, so the sparse map holds exactly the nonzeros) and
+        at least SPARSE_MIN_ELEMS entries (small maps stay dense: no sparse overhead)."""
+        return self.dtype == np.float32 and n_members * n_clusters >= SPARSE_MIN_ELEMS
 
     def bury(self, j: int, dying: np.ndarray) -> None:
         """Set clusters of level j whose mass fell below MASS_FLOOR to exactly zero mass.
@@ -465,6 +488,9 @@ class _State:
         members that feed them) would depend on rounding noise; dead clusters stay dead.
         """
         probs = self.dense_map(j)
+        if sparse.issparse(probs):
+            self._bury_sparse(j, dying, probs)
+            return
         probs[:, dying] = 0.0
         sums = probs.sum(axis=1)
         alive_prior = np.where(dying, 0.0, self.mass[j])
@@ -474,6 +500,32 @@ class _State:
         probs[empty] = alive_prior / alive_prior.sum()
         self.row_plogp[j] = np.sum(xlogy(probs, probs), axis=1)
         self.mass[j] = self.mass[j - 1] @ probs
+
+    def _bury_sparse(self, j: int, dying: np.ndarray, probs: sparse.csr_matrix) -> None:
+        """`bury` on a sparse map: the same steps on its nonzeros."""
+        probs = probs.tocsr(copy=True)
+        probs.data[dying[probs.indices]] = 0.0
+        probs.eliminate_zeros()
+        sums = np.asarray(probs.sum(axis=1)).ravel()
+        empty = sums <= 0
+        counts = np.diff(probs.indptr)
+        probs.data /= np.repeat(np.where(empty, 1.0, sums), counts)
+        if empty.any():
+            alive_prior = np.where(dying, 0.0, self.mass[j])
+            prior = sparse.csr_matrix(alive_prior / alive_prior.sum())
+            picks = sparse.csr_matrix(
+                (np.ones(int(empty.sum())), (np.flatnonzero(empty), np.zeros(int(empty.sum())))),
+                shape=(probs.shape[0], 1),
+            )
+            probs = (probs + picks @ prior).tocsr()
+            probs.sort_indices()
+            counts = np.diff(probs.indptr)
+        self.maps[j] = probs
+        rows = np.repeat(np.arange(probs.shape[0]), counts)
+        self.row_plogp[j] = np.bincount(
+            rows, weights=xlogy(probs.data, probs.data), minlength=probs.shape[0]
+        )
+        self.mass[j] = np.asarray(probs.T @ self.mass[j - 1]).ravel()
 
     def cluster_features(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Clusters' side of the level-k distance: (A_k, W_k) features and (A_k,) offsets.
@@ -495,7 +547,7 @@ class _State:
                 assert offset is not None
                 stacked = np.concatenate([features, offset[:, None]], axis=1)
                 up = self.maps[i + 1]
-                lifted = stacked if up is None else up @ stacked
+                lifted = stacked if up is None else np.asarray(up @ stacked)
                 features = np.concatenate([own, lifted[:, :-1]], axis=1)
                 offset = neg_entropy + lifted[:, -1]
         assert features is not None and offset is not None
@@ -508,7 +560,8 @@ class _State:
         so the distance, offsets and prior come out of one matrix product; the softmax runs over
         row blocks that stay in cache. Terms constant per member cancel in the normalisation.
         """
-        self.maps[k] = None  # not read below; frees its memory before the new map is allocated
+        previous = self.maps[k]  # a sparse map's support: candidates of `_update_sparse`
+        self.maps[k] = None  # not read below; frees a dense map before the new one is allocated
         features, offset = self.cluster_features(k)
         mass = self.mass[k]
         with np.errstate(divide="ignore"):
@@ -526,6 +579,10 @@ class _State:
         clusters_t = clusters_t.astype(self.dtype, copy=False)
         single = self.dtype == np.float32
         floor = _LOGIT_FLOOR_32 if single else LOGIT_FLOOR
+        if self._sparse_size(n_members, n_clusters):
+            support = previous if sparse.issparse(previous) else None
+            if self._update_sparse(k, members, clusters_t, support):
+                return
         probs = np.empty((n_members, n_clusters))
         plogp = np.empty(n_members)
         best = np.empty(n_members, dtype=np.int64)
@@ -562,6 +619,98 @@ class _State:
         self.row_plogp[k] = plogp
         self.best[k] = best
         self.refresh(k)
+
+    def _update_sparse(
+        self,
+        k: int,
+        members: np.ndarray,
+        clusters_t: np.ndarray,
+        support: sparse.csr_matrix | None,
+    ) -> bool:
+        """`update` (float32) into a sparse map: only the entries above the floor are kept.
+
+        Returns False (and changes nothing) when the first block of rows keeps more than
+        DENSE_FRACTION of its entries: such a map (the top level's at the start, whose few
+        relevance values make all its clusters near one another) is cheaper dense.
+
+        The logits of a row block are formed densely (bounded buffer), as in `update`; the entries
+        at or below exp(-80) of their row's largest, exact zeros in the dense float32 update, are
+        not stored, so the map's memory grows with its nonzeros (tens to a few hundred per row at
+        beta = 10), not with members x clusters, and exp() runs only on the kept entries.
+
+        Candidates: while members x clusters exceeds FULL_UPDATE_ELEMS and the previous map is
+        known (`support`, its columns merged as the clusters were), a block of rows gets logits
+        only for the clusters some row of the block had a nonzero entry for in the previous
+        iteration; rows are blocked in order of their previous most likely cluster, so a block's
+        rows share most of their support. Clusters only merge or die between iterations, and an
+        entry that was below exp(-80) of its row's largest rarely rises above it in one update;
+        once the problem is small enough every update is over all clusters again, so the
+        solver ends on full updates. `benchmarks/hib_scaling.py` measures the effect (fraction
+        of points with the strict solution's clusters).
+        """
+        n_members, n_clusters = members.shape[0], clusters_t.shape[1]
+        plogp = np.empty(n_members)
+        best = np.empty(n_members, dtype=np.int64)
+        # Entries are produced block by block in the order of `order`'s rows, each row's columns
+        # ascending: a CSR over the rows in that order, put back in member order at the end.
+        counts = np.empty(n_members, dtype=np.int64)
+        cols: list[np.ndarray] = []
+        values: list[np.ndarray] = []
+        blocks: list[tuple[np.ndarray | slice, np.ndarray | None]] = []
+        order: np.ndarray | None = None
+        if support is not None and n_members * n_clusters > FULL_UPDATE_ELEMS:
+            lead = np.asarray(support.argmax(axis=1)).ravel()
+            order = np.argsort(lead, kind="stable")
+            indptr, indices = support.indptr, support.indices
+            for start in range(0, n_members, _CANDIDATE_ROWS):
+                chunk = order[start : start + _CANDIDATE_ROWS]
+                spans = [indices[indptr[r] : indptr[r + 1]] for r in chunk.tolist()]
+                blocks.append((chunk, np.unique(np.concatenate(spans))))
+        else:
+            step = max(8, _BLOCK_ELEMS // max(n_clusters, 1))
+            blocks = [
+                (slice(start, min(start + step, n_members)), None)
+                for start in range(0, n_members, step)
+            ]
+        done = 0
+        for rows, candidates in blocks:
+            block_members = members[rows]
+            block_clusters = clusters_t if candidates is None else clusters_t[:, candidates]
+            logits = block_members @ block_clusters
+            n_rows = logits.shape[0]
+            top = np.argmax(logits, axis=1)
+            best[rows] = top if candidates is None else candidates[top]
+            logits -= logits[np.arange(n_rows), top][:, None]
+            mask = logits > _LOGIT_FLOOR_32
+            flat = np.flatnonzero(mask)
+            if not values and flat.shape[0] > DENSE_FRACTION * n_rows * n_clusters:
+                return False
+            block_counts = np.count_nonzero(mask, axis=1)
+            row = np.repeat(np.arange(n_rows), block_counts)
+            col = flat - row * logits.shape[1]
+            kept = logits.reshape(-1)[flat]
+            ex = np.exp(kept)
+            value = (ex - _EXP_FLOOR_32).astype(np.float64)
+            norm = np.bincount(row, weights=value, minlength=n_rows)
+            plogp_num = np.bincount(row, weights=ex.astype(np.float64) * kept, minlength=n_rows)
+            plogp[rows] = plogp_num / norm - np.log(norm)
+            value *= np.repeat(1.0 / norm, block_counts)
+            counts[done : done + n_rows] = block_counts
+            done += n_rows
+            cols.append((col if candidates is None else candidates[col]).astype(np.int32))
+            values.append(value)
+        indptr = np.zeros(n_members + 1, dtype=np.int64)
+        np.cumsum(counts, out=indptr[1:])
+        probs = sparse.csr_matrix(
+            (np.concatenate(values), np.concatenate(cols), indptr), shape=(n_members, n_clusters)
+        )
+        if order is not None:
+            probs = probs[np.argsort(order, kind="stable")]
+        self.maps[k] = probs
+        self.row_plogp[k] = plogp
+        self.best[k] = best
+        self.refresh(k)
+        return True
 
     def objective(self) -> float:
         """sum_k I(S_{k-1}; S_k) - beta * sum_k I(T_k; S_k), in nats."""
@@ -641,9 +790,19 @@ class _State:
         new_share[old_alive] = self.share[k][old_alive] * within[old_group[old_alive]]
         new_group[new_share == 0] = -1
         self.group[k], self.share[k] = new_group, new_share
-        # maps[k]'s columns are not merged: `update(k)` rewrites maps[k] before anything reads it
-        # (compaction runs only right before the update of its level).
-        self.maps[k] = np.empty((0, 0))
+        # A dense maps[k]'s columns are not merged: `update(k)` rewrites maps[k] before anything
+        # reads it (compaction runs only right before the update of its level). A sparse one is
+        # (cheap: its nonzeros), because its support gives `update(k)` its candidate clusters.
+        previous = self.maps[k]
+        if sparse.issparse(previous):
+            live = np.flatnonzero(target >= 0)
+            columns = sparse.csr_matrix(
+                (np.ones(live.shape[0]), (live, target[live])),
+                shape=(target.shape[0], live_groups.shape[0]),
+            )
+            self.maps[k] = (previous @ columns).tocsr()
+        else:
+            self.maps[k] = np.empty((0, 0))
         self.mass[k] = new_mass
         self.joint[k] = merged.rows(self.joint[k])
         self.q[k] = self.joint[k] / np.maximum(new_mass, LOG_FLOOR)[:, None]
@@ -652,7 +811,7 @@ class _State:
             denom = np.maximum(new_mass, LOG_FLOOR)
             above = self.maps[k + 1]
             assert above is not None  # formed above, before the merge
-            self.maps[k + 1] = merged.weighted_rows(above, mass) / denom[:, None]
+            self.maps[k + 1] = _scale_rows(merged.weighted_rows(above, mass), 1.0 / denom)
             self.row_plogp[k + 1] = merged.rows(self.row_plogp[k + 1] * mass) / denom
         # Levels above are unchanged: they see level k only through sums over copies.
 
@@ -692,9 +851,9 @@ class _GroupSum:
             out[groups] += matrix[members]
         return out
 
-    def weighted_rows(self, matrix: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    def weighted_rows(self, matrix: Map, weights: np.ndarray) -> Map:
         """rows(matrix * weights[:, None]) without forming the weighted copy of `matrix`."""
-        if len(self.extras) > 4:
+        if len(self.extras) > 4 or sparse.issparse(matrix):
             weighted = sparse.csr_matrix(
                 (
                     weights[self.aggregation.indices],
@@ -703,8 +862,10 @@ class _GroupSum:
                 ),
                 shape=self.aggregation.shape,
             )
-            return np.asarray(weighted @ matrix)
-        out = matrix[self.first] * weights[self.first, None]
+            out = weighted @ matrix
+            return out.tocsr() if sparse.issparse(out) else np.asarray(out)
+        out = matrix[self.first]
+        out *= weights[self.first, None]
         for groups, members in self.extras:
             out[groups] += matrix[members] * weights[members, None]
         return out
@@ -735,7 +896,7 @@ def _prune_originals(
     return group, share, emptied
 
 
-def _copy_groups(q: np.ndarray, up: np.ndarray | None, tol: float) -> np.ndarray:
+def _copy_groups(q: np.ndarray, up: Map | None, tol: float) -> np.ndarray:
     """Group ids (any integers) such that rows in one group differ by at most `tol` entrywise.
 
     Candidates share a hash of p(t_k|s_k) snapped to a grid of pitch `tol` (p(t_i|s_k) for i > k
@@ -756,7 +917,11 @@ def _copy_groups(q: np.ndarray, up: np.ndarray | None, tol: float) -> np.ndarray
         return group
     reference = first[inverse[candidates]]
     far = np.abs(q[candidates] - q[reference]).max(axis=1) > tol
-    if up is not None:
+    if up is not None and sparse.issparse(up):
+        up = sparse.csr_matrix(up)
+        diff = abs(up[candidates] - up[reference])
+        far |= diff.max(axis=1).toarray().ravel() > tol
+    elif up is not None:
         step = max(1, _BLOCK_ELEMS // max(up.shape[1], 1))  # bounded temporaries
         for start in range(0, candidates.shape[0], step):
             block = slice(start, start + step)
@@ -767,9 +932,26 @@ def _copy_groups(q: np.ndarray, up: np.ndarray | None, tol: float) -> np.ndarray
     return group
 
 
-def _formed(matrix: np.ndarray | None) -> np.ndarray:
-    """A map after the loop: every level was updated at least once, so none is the identity."""
+def _formed(matrix: Map | None) -> np.ndarray:
+    """A map after the loop, dense: every level was updated at least once, so none is the
+    identity, and the active clusters are few by then."""
     assert matrix is not None
+    return matrix.toarray() if sparse.issparse(matrix) else matrix
+
+
+def _left_product(left: np.ndarray, matrix: Map) -> np.ndarray:
+    """left @ matrix, dense result, for a dense or sparse (CSR) map."""
+    if sparse.issparse(matrix):
+        return np.ascontiguousarray(np.asarray(matrix.T @ left.T).T)
+    return left @ matrix
+
+
+def _scale_rows(matrix: Map, scale: np.ndarray) -> Map:
+    """matrix * scale[:, None], in place, for a dense or sparse (CSR) map."""
+    if sparse.issparse(matrix):
+        matrix.data *= np.repeat(scale, np.diff(matrix.indptr))
+    else:
+        matrix *= scale[:, None]
     return matrix
 
 
