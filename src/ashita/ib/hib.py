@@ -439,6 +439,8 @@ class _State:
         self.row_plogp: list[np.ndarray] = [np.zeros(n_x) for _ in range(self.n + 1)]
         # best[k]: most likely active cluster of level k for each active member (from `update`).
         self.best: list[np.ndarray] = [np.arange(n_x) for _ in range(self.n + 1)]
+        # support[k]: a sparse maps[k]'s nonzeros, columns relabelled by compaction (see `update`).
+        self.support: list[_Support | None] = [None] * (self.n + 1)
         self.refresh(1)
 
     def refresh(self, start: int) -> None:
@@ -560,7 +562,14 @@ class _State:
         so the distance, offsets and prior come out of one matrix product; the softmax runs over
         row blocks that stay in cache. Terms constant per member cancel in the normalisation.
         """
-        previous = self.maps[k]  # a sparse map's support: candidates of `_update_sparse`
+        previous = self.maps[k]
+        # Candidates of `_update_sparse`: the previous sparse map's support (relabelled by
+        # `compact`, or the map itself when compaction left the level as it was).
+        support = self.support[k]
+        self.support[k] = None
+        if support is None and sparse.issparse(previous):
+            if previous.shape[0] * previous.shape[1] > FULL_UPDATE_ELEMS:
+                support = _Support.of(previous)
         self.maps[k] = None  # not read below; frees a dense map before the new one is allocated
         features, offset = self.cluster_features(k)
         mass = self.mass[k]
@@ -580,7 +589,6 @@ class _State:
         single = self.dtype == np.float32
         floor = _LOGIT_FLOOR_32 if single else LOGIT_FLOOR
         if self._sparse_size(n_members, n_clusters):
-            support = previous if sparse.issparse(previous) else None
             if self._update_sparse(k, members, clusters_t, support):
                 return
         probs = np.empty((n_members, n_clusters))
@@ -625,7 +633,7 @@ class _State:
         k: int,
         members: np.ndarray,
         clusters_t: np.ndarray,
-        support: sparse.csr_matrix | None,
+        support: _Support | None,
     ) -> bool:
         """`update` (float32) into a sparse map: only the entries above the floor are kept.
 
@@ -659,13 +667,17 @@ class _State:
         blocks: list[tuple[np.ndarray | slice, np.ndarray | None]] = []
         order: np.ndarray | None = None
         if support is not None and n_members * n_clusters > FULL_UPDATE_ELEMS:
-            lead = np.asarray(support.argmax(axis=1)).ravel()
-            order = np.argsort(lead, kind="stable")
-            indptr, indices = support.indptr, support.indices
+            order = np.argsort(support.lead, kind="stable")
+            pattern = sparse.csr_matrix(
+                (np.ones(support.indices.shape[0], dtype=bool), support.indices, support.indptr),
+                shape=(n_members, n_clusters),
+            )
+            marks = np.zeros(n_clusters, dtype=bool)
             for start in range(0, n_members, _CANDIDATE_ROWS):
                 chunk = order[start : start + _CANDIDATE_ROWS]
-                spans = [indices[indptr[r] : indptr[r + 1]] for r in chunk.tolist()]
-                blocks.append((chunk, np.unique(np.concatenate(spans))))
+                marks[pattern[chunk].indices] = True
+                blocks.append((chunk, np.flatnonzero(marks)))
+                marks[:] = False
         else:
             step = max(8, _BLOCK_ELEMS // max(n_clusters, 1))
             blocks = [
@@ -790,19 +802,13 @@ class _State:
         new_share[old_alive] = self.share[k][old_alive] * within[old_group[old_alive]]
         new_group[new_share == 0] = -1
         self.group[k], self.share[k] = new_group, new_share
-        # A dense maps[k]'s columns are not merged: `update(k)` rewrites maps[k] before anything
-        # reads it (compaction runs only right before the update of its level). A sparse one is
-        # (cheap: its nonzeros), because its support gives `update(k)` its candidate clusters.
+        # maps[k]'s columns are not merged: `update(k)` rewrites maps[k] before anything reads it
+        # (compaction runs only right before the update of its level). A sparse map's support is
+        # kept, relabelled: it gives `update(k)` its candidate clusters.
         previous = self.maps[k]
-        if sparse.issparse(previous):
-            live = np.flatnonzero(target >= 0)
-            columns = sparse.csr_matrix(
-                (np.ones(live.shape[0]), (live, target[live])),
-                shape=(target.shape[0], live_groups.shape[0]),
-            )
-            self.maps[k] = (previous @ columns).tocsr()
-        else:
-            self.maps[k] = np.empty((0, 0))
+        self.maps[k] = np.empty((0, 0))
+        if sparse.issparse(previous) and previous.shape[0] * new_mass.shape[0] > FULL_UPDATE_ELEMS:
+            self.support[k] = _Support.of(previous).relabelled(target)
         self.mass[k] = new_mass
         self.joint[k] = merged.rows(self.joint[k])
         self.q[k] = self.joint[k] / np.maximum(new_mass, LOG_FLOOR)[:, None]
@@ -814,6 +820,39 @@ class _State:
             self.maps[k + 1] = _scale_rows(merged.weighted_rows(above, mass), 1.0 / denom)
             self.row_plogp[k + 1] = merged.rows(self.row_plogp[k + 1] * mass) / denom
         # Levels above are unchanged: they see level k only through sums over copies.
+
+
+@dataclass(frozen=True)
+class _Support:
+    """Where a sparse map's rows are nonzero (CSR indptr / indices, possibly with repeats after
+    relabelling), and each row's largest entry (`lead`, a column), to block rows by."""
+
+    indptr: np.ndarray
+    indices: np.ndarray
+    lead: np.ndarray
+
+    @staticmethod
+    def of(matrix: sparse.csr_matrix) -> _Support:
+        counts = np.diff(matrix.indptr)
+        lead = np.zeros(matrix.shape[0], dtype=np.int64)
+        rows = np.flatnonzero(counts)
+        if rows.size:
+            top = np.maximum.reduceat(matrix.data, matrix.indptr[rows])
+            row_of = np.repeat(np.arange(matrix.shape[0]), counts)
+            hits = np.flatnonzero(matrix.data == np.repeat(top, counts[rows]))
+            first_rows, first = np.unique(row_of[hits], return_index=True)
+            lead[first_rows] = matrix.indices[hits[first]]
+        return _Support(matrix.indptr, matrix.indices, lead)
+
+    def relabelled(self, target: np.ndarray) -> _Support:
+        """Columns renamed through `target` (old -> new, -1 dropped)."""
+        renamed = target[self.indices]
+        keep = renamed >= 0
+        indptr = np.zeros(keep.shape[0] + 1, dtype=np.int64)
+        np.cumsum(keep, out=indptr[1:])
+        indptr = indptr[self.indptr]
+        lead = np.maximum(target[self.lead], 0)
+        return _Support(indptr, renamed[keep], lead)
 
 
 class _GroupSum:
