@@ -444,10 +444,17 @@ def test_sparse_maps_give_the_dense_float32_solution(monkeypatch, seed):
     dense = solve_hib(relevance, chain, config=HIBConfig(beta=10))
     monkeypatch.setattr(hib, "SPARSE_MIN_ELEMS", 0)  # every map sparse, every update full
     monkeypatch.setattr(hib, "DENSE_FRACTION", 1.0)
+    default_floor = solve_hib(relevance, chain, config=HIBConfig(beta=10))
+    # With the dense update's floor (exp(-80)) the sparse map holds exactly its nonzeros: the
+    # same entries, summed in another order, so equal up to rounding, same partitions.
+    monkeypatch.setattr(hib, "_SPARSE_LOGIT_FLOOR", hib._LOGIT_FLOOR_32)
+    monkeypatch.setattr(hib, "_SPARSE_EXP_FLOOR", hib._EXP_FLOOR_32)
     full = solve_hib(relevance, chain, config=HIBConfig(beta=10))
-    # The same entries, summed in another order: equal up to rounding, same partitions.
     assert_same_solution(full, dense, atol=1e-9)
     np.testing.assert_allclose(full.objective, dense.objective, atol=1e-9, rtol=0)
+    # With the sparse floor (entries below 1e-12 of their row's largest dropped): the partitions.
+    assert default_floor.converged
+    assert partition_agreement(composed_labels(default_floor), composed_labels(dense)) >= 0.99
 
 
 def test_candidate_restricted_updates_keep_the_partitions(monkeypatch):

@@ -259,13 +259,9 @@ def choose_instances(
 
     centres = np.concatenate(positions, axis=0)
     best_picks, best_total = best_given(centres[0])
-    for index, (picks, total) in enumerate(
-        _scan_centres(unary, positions, config, groups, centres)
-    ):
-        if index == 0:
-            continue
-        if total is None:  # twins took the same instance here: the greedy choice decides
-            picks, total = best_given(centres[index])
+    scan = _scan_centres(unary, positions, config, groups, centres)
+    next(scan)  # the first centre's, as best_given(centres[0]) above
+    for picks, total in scan:
         if total > best_total + 1e-12:
             best_picks, best_total = picks, total
     for _ in range(config.refine_steps):
@@ -290,33 +286,46 @@ def _scan_centres(
 ):
     """`choose_instances`'s best_given for every centre, vectorised over blocks of centres.
 
-    Yields (picks, total) per centre in order, equal to best_given's (same floating-point
-    operations in the same order): each item's best instance, and the sum of their scores in item
-    order. Where `distinct_twins` and two items of one group would take the same instance, the
-    greedy assignment decides: (None, None) is yielded and the caller runs best_given.
+    Yields (picks, total) per centre in order, equal to best_given's (the same floating-point
+    operations in the same order): with `distinct_twins`, the items of a group take their best
+    instance not yet taken, in order of their best score (ties: lower index), as in best_given;
+    total is the sum of the picked scores in item order.
     """
     scale = 2 * config.sigma**2
-    shared = [i for i in range(len(unary)) if groups.count(groups[i]) > 1]
+    members: dict[int, list[int]] = {}
+    for i, g in enumerate(groups):
+        members.setdefault(g, []).append(i)
+    twins = [m for m in members.values() if len(m) > 1] if config.distinct_twins else []
     for start in range(0, centres.shape[0], _CENTRE_BLOCK):
         block = centres[start : start + _CENTRE_BLOCK]
-        total = np.zeros(block.shape[0])
-        picks = np.empty((len(unary), block.shape[0]), dtype=np.int64)
+        n_block = block.shape[0]
+        everyone = np.arange(n_block)
+        scores, picks = [], np.empty((len(unary), n_block), dtype=np.int64)
         for i, (u, pos) in enumerate(zip(unary, positions, strict=True)):
             squared = np.sum((pos[None, :, :] - block[:, None, :]) ** 2, axis=2)
-            score = u[None, :] - np.minimum(squared / scale, config.cap)
-            picks[i] = np.argmax(score, axis=1)
-            total = total + score[np.arange(block.shape[0]), picks[i]]
-        clash = np.zeros(block.shape[0], dtype=bool)
-        if config.distinct_twins and shared:
-            for a in shared:
-                for b in shared:
-                    if a < b and groups[a] == groups[b]:
-                        clash |= picks[a] == picks[b]
-        for c in range(block.shape[0]):
-            if clash[c]:
-                yield None, None
-            else:
-                yield [int(v) for v in picks[:, c]], float(total[c])
+            scores.append(u[None, :] - np.minimum(squared / scale, config.cap))
+            picks[i] = np.argmax(scores[i], axis=1)
+        for group in twins:
+            # Rank of the group's items per centre: by best score, descending, lower index first.
+            best = np.stack([scores[i].max(axis=1) for i in group])
+            order = np.argsort(-best, axis=0, kind="stable")
+            taken = np.zeros((n_block, scores[group[0]].shape[1]), dtype=bool)
+            for rank in range(len(group)):
+                item = np.asarray(group)[order[rank]]  # (n_block,) item of this rank per centre
+                for i in group:
+                    here = item == i
+                    if not here.any():
+                        continue
+                    free = np.where(taken[here], -np.inf, scores[i][here])
+                    choice = np.argmax(free, axis=1)
+                    full = ~np.isfinite(free[np.arange(choice.shape[0]), choice])
+                    picks[i, here] = np.where(full, picks[i, here], choice)
+                    taken[np.flatnonzero(here), picks[i, here]] = True
+        total = np.zeros(n_block)
+        for i, score in enumerate(scores):
+            total = total + score[everyone, picks[i]]
+        for c in range(n_block):
+            yield [int(v) for v in picks[:, c]], float(total[c])
 
 
 def choice_posteriors(

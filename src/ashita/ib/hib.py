@@ -375,6 +375,8 @@ FULL_UPDATE_ELEMS = 1 << 24
 DENSE_FRACTION = 0.5
 # Rows per block of a candidate-restricted sparse update.
 _CANDIDATE_ROWS = 128
+# Rows sampled to estimate a sparse update's density.
+_DENSITY_SAMPLE = 256
 # Stand-in for log(0) of a dead cluster's mass: exp() of it is an exact 0 and 0 * it is 0, not NaN.
 _DEAD_LOG = -1e300
 # Elements of one row block of the softmax: bounds the logits buffer (4 MB), not slower than one block.
@@ -389,6 +391,10 @@ LOGIT_FLOOR = -700.0
 # The same in float32 (whose smallest normal number is 1.2e-38), and exp() of it.
 _LOGIT_FLOOR_32 = np.float32(-80.0)
 _EXP_FLOOR_32 = np.exp(_LOGIT_FLOOR_32)
+#: Sparse maps keep the entries above this fraction of their row's largest (see `_update_sparse`).
+SPARSE_FLOOR = 1e-12
+_SPARSE_LOGIT_FLOOR = np.float32(np.log(SPARSE_FLOOR))
+_SPARSE_EXP_FLOOR = np.exp(_SPARSE_LOGIT_FLOOR)
 # Largest rise of the objective between iterations still counted as rounding (`HIBResult.monotone`).
 MONOTONE_SLACK = 1e-12
 
@@ -569,7 +575,7 @@ class _State:
         self.support[k] = None
         if support is None and sparse.issparse(previous):
             if previous.shape[0] * previous.shape[1] > FULL_UPDATE_ELEMS:
-                support = _Support.of(previous)
+                support = _Support.of(previous, self.best[k] if k == 1 else None)
         self.maps[k] = None  # not read below; frees a dense map before the new one is allocated
         features, offset = self.cluster_features(k)
         mass = self.mass[k]
@@ -637,9 +643,9 @@ class _State:
     ) -> bool:
         """`update` (float32) into a sparse map: only the entries above the floor are kept.
 
-        Returns False (and changes nothing) when the first block of rows keeps more than
-        DENSE_FRACTION of its entries: such a map (the top level's at the start, whose few
-        relevance values make all its clusters near one another) is cheaper dense.
+        Returns False (and changes nothing) when a sample of rows keeps more than DENSE_FRACTION
+        of its entries: such a map (the top level's at the start, whose few relevance values put
+        all its clusters near one another, or a flat relevance's) is cheaper dense.
 
         The logits of a row block are formed densely (bounded buffer), as in `update`; the entries
         at or below exp(-80) of their row's largest, exact zeros in the dense float32 update, are
@@ -667,18 +673,18 @@ class _State:
         blocks: list[tuple[np.ndarray | slice, np.ndarray | None]] = []
         order: np.ndarray | None = None
         if support is not None and n_members * n_clusters > FULL_UPDATE_ELEMS:
-            order = np.argsort(support.lead, kind="stable")
-            pattern = sparse.csr_matrix(
-                (np.ones(support.indices.shape[0], dtype=bool), support.indices, support.indptr),
-                shape=(n_members, n_clusters),
-            )
+            order = np.argsort(support.renamed_lead, kind="stable")
             marks = np.zeros(n_clusters, dtype=bool)
+            n_old = support.n_old
             for start in range(0, n_members, _CANDIDATE_ROWS):
                 chunk = order[start : start + _CANDIDATE_ROWS]
-                marks[pattern[chunk].indices] = True
-                blocks.append((chunk, np.flatnonzero(marks)))
-                marks[:] = False
+                blocks.append((chunk, support.candidates(chunk, marks, n_old)))
         else:
+            # Density of the map from a sample of rows spread over all members.
+            sample = members[:: max(1, n_members // _DENSITY_SAMPLE)] @ clusters_t
+            sample -= sample.max(axis=1, keepdims=True)
+            if np.count_nonzero(sample > _SPARSE_LOGIT_FLOOR) > DENSE_FRACTION * sample.size:
+                return False
             step = max(8, _BLOCK_ELEMS // max(n_clusters, 1))
             blocks = [
                 (slice(start, min(start + step, n_members)), None)
@@ -693,16 +699,14 @@ class _State:
             top = np.argmax(logits, axis=1)
             best[rows] = top if candidates is None else candidates[top]
             logits -= logits[np.arange(n_rows), top][:, None]
-            mask = logits > _LOGIT_FLOOR_32
+            mask = logits > _SPARSE_LOGIT_FLOOR
             flat = np.flatnonzero(mask)
-            if not values and flat.shape[0] > DENSE_FRACTION * n_rows * n_clusters:
-                return False
             block_counts = np.count_nonzero(mask, axis=1)
             row = np.repeat(np.arange(n_rows), block_counts)
             col = flat - row * logits.shape[1]
             kept = logits.reshape(-1)[flat]
             ex = np.exp(kept)
-            value = (ex - _EXP_FLOOR_32).astype(np.float64)
+            value = (ex - _SPARSE_EXP_FLOOR).astype(np.float64)
             norm = np.bincount(row, weights=value, minlength=n_rows)
             plogp_num = np.bincount(row, weights=ex.astype(np.float64) * kept, minlength=n_rows)
             plogp[rows] = plogp_num / norm - np.log(norm)
@@ -808,7 +812,10 @@ class _State:
         previous = self.maps[k]
         self.maps[k] = np.empty((0, 0))
         if sparse.issparse(previous) and previous.shape[0] * new_mass.shape[0] > FULL_UPDATE_ELEMS:
-            self.support[k] = _Support.of(previous).relabelled(target)
+            known = self.support[k]
+            if known is None:
+                known = _Support.of(previous, self.best[k] if k == 1 else None)
+            self.support[k] = known.renamed(target)
         self.mass[k] = new_mass
         self.joint[k] = merged.rows(self.joint[k])
         self.q[k] = self.joint[k] / np.maximum(new_mass, LOG_FLOOR)[:, None]
@@ -824,35 +831,62 @@ class _State:
 
 @dataclass(frozen=True)
 class _Support:
-    """Where a sparse map's rows are nonzero (CSR indptr / indices, possibly with repeats after
-    relabelling), and each row's largest entry (`lead`, a column), to block rows by."""
+    """Where a sparse map's rows are nonzero (CSR indptr / indices), the column of each row's
+    largest entry (`lead`, to block rows by), and the renaming of columns by compaction since
+    (`target`: old -> new active cluster, -1 dead; None: not renamed)."""
 
     indptr: np.ndarray
     indices: np.ndarray
     lead: np.ndarray
+    target: np.ndarray | None = None
 
     @staticmethod
-    def of(matrix: sparse.csr_matrix) -> _Support:
-        counts = np.diff(matrix.indptr)
-        lead = np.zeros(matrix.shape[0], dtype=np.int64)
-        rows = np.flatnonzero(counts)
-        if rows.size:
-            top = np.maximum.reduceat(matrix.data, matrix.indptr[rows])
-            row_of = np.repeat(np.arange(matrix.shape[0]), counts)
-            hits = np.flatnonzero(matrix.data == np.repeat(top, counts[rows]))
-            first_rows, first = np.unique(row_of[hits], return_index=True)
-            lead[first_rows] = matrix.indices[hits[first]]
+    def of(matrix: sparse.csr_matrix, lead: np.ndarray | None = None) -> _Support:
+        """The support of `matrix`; `lead` if known (the update's argmax), else found."""
+        if lead is None:
+            counts = np.diff(matrix.indptr)
+            lead = np.zeros(matrix.shape[0], dtype=np.int64)
+            rows = np.flatnonzero(counts)
+            if rows.size:
+                top = np.maximum.reduceat(matrix.data, matrix.indptr[rows])
+                row_of = np.repeat(np.arange(matrix.shape[0]), counts)
+                hits = np.flatnonzero(matrix.data == np.repeat(top, counts[rows]))
+                first_rows, first = np.unique(row_of[hits], return_index=True)
+                lead[first_rows] = matrix.indices[hits[first]]
         return _Support(matrix.indptr, matrix.indices, lead)
 
-    def relabelled(self, target: np.ndarray) -> _Support:
-        """Columns renamed through `target` (old -> new, -1 dropped)."""
-        renamed = target[self.indices]
-        keep = renamed >= 0
-        indptr = np.zeros(keep.shape[0] + 1, dtype=np.int64)
-        np.cumsum(keep, out=indptr[1:])
-        indptr = indptr[self.indptr]
-        lead = np.maximum(target[self.lead], 0)
-        return _Support(indptr, renamed[keep], lead)
+    def renamed(self, target: np.ndarray) -> _Support:
+        """Columns renamed through `target` (old -> new, -1 dropped), composed with any earlier."""
+        if self.target is not None:
+            target = np.where(self.target >= 0, target[np.maximum(self.target, 0)], -1)
+        return _Support(self.indptr, self.indices, self.lead, target)
+
+    def candidates(self, rows: np.ndarray, marks: np.ndarray, n_old: int) -> np.ndarray:
+        """Ascending (renamed) columns where any of `rows` is nonzero. `marks`: zeroed scratch
+        of the new column count, left zeroed."""
+        starts, stops = self.indptr[rows], self.indptr[rows + 1]
+        lengths = stops - starts
+        offsets = np.repeat(starts - np.cumsum(lengths) + lengths, lengths)
+        old = self.indices[np.arange(int(lengths.sum())) + offsets]
+        if self.target is not None:
+            seen = np.zeros(n_old, dtype=bool)
+            seen[old] = True
+            old = self.target[np.flatnonzero(seen)]
+            old = old[old >= 0]
+        marks[old] = True
+        out = np.flatnonzero(marks)
+        marks[out] = False
+        return out
+
+    @property
+    def n_old(self) -> int:
+        return int(self.target.shape[0]) if self.target is not None else 0
+
+    @property
+    def renamed_lead(self) -> np.ndarray:
+        if self.target is None:
+            return self.lead
+        return np.maximum(self.target[self.lead], 0)
 
 
 class _GroupSum:
