@@ -573,7 +573,7 @@ class _State:
         # `compact`, or the map itself when compaction left the level as it was).
         support = self.support[k]
         self.support[k] = None
-        if support is None and sparse.issparse(previous):
+        if support is None and previous is not None and sparse.issparse(previous):
             if previous.shape[0] * previous.shape[1] > FULL_UPDATE_ELEMS:
                 support = _Support.of(previous, self.best[k] if k == 1 else None)
         self.maps[k] = None  # not read below; frees a dense map before the new one is allocated
@@ -811,7 +811,11 @@ class _State:
         # kept, relabelled: it gives `update(k)` its candidate clusters.
         previous = self.maps[k]
         self.maps[k] = np.empty((0, 0))
-        if sparse.issparse(previous) and previous.shape[0] * new_mass.shape[0] > FULL_UPDATE_ELEMS:
+        if (
+            previous is not None
+            and sparse.issparse(previous)
+            and previous.shape[0] * new_mass.shape[0] > FULL_UPDATE_ELEMS
+        ):
             known = self.support[k]
             if known is None:
                 known = _Support.of(previous, self.best[k] if k == 1 else None)
