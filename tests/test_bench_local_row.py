@@ -170,6 +170,17 @@ def test_local_row_runs_on_one_task(case, tmp_path):
     """The real row: SmolLM2 through llama.cpp on one task, grounding mode (a minute or more)."""
     row = METHODS[ROW]
     models = ModelSpec(row_llm_cache=str(tmp_path / "llm.sqlite"))
+    try:
+        _run_the_row(case, row, models)
+    finally:  # free the model now: the runner keeps it per process
+        for spec in [s for s in runner._MODELS if s.llm == row.llm]:
+            layer = runner._MODELS.pop(spec)[0]
+            while hasattr(layer, "inner"):
+                layer = layer.inner
+            layer.close()
+
+
+def _run_the_row(case, row, models):
     grid = run_grid([case], [row], (Mode.GROUNDING,), models=models)
     (cell,) = grid.cells
     assert cell.error is None and cell.hierarchy is not None

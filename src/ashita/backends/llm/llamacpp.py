@@ -236,6 +236,14 @@ class LlamaCppLLM:
                 raise BackendError(f"{self.spec}: cannot load {self.path}: {exc}") from None
         return self._model
 
+    def close(self) -> None:
+        """Free the model now rather than at garbage collection (which, at interpreter exit, can
+        find llama-cpp-python's bindings already gone); it is loaded again if asked."""
+        with self._lock:
+            if self._model is not None:
+                self._model.close()
+                self._model = None
+
     def answer(self, query: Query) -> str:
         with self._lock:  # one llama context is not safe for concurrent use
             model = self._load()
