@@ -668,9 +668,8 @@ class _State:
         # Entries are produced block by block in the order of `order`'s rows, each row's columns
         # ascending: a CSR over the rows in that order, put back in member order at the end.
         counts = np.empty(n_members, dtype=np.int64)
-        cols: list[np.ndarray] = []
-        values: list[np.ndarray] = []
         blocks: list[tuple[np.ndarray | slice, np.ndarray | None]] = []
+        expected = 0
         order: np.ndarray | None = None
         if support is not None and n_members * n_clusters > FULL_UPDATE_ELEMS:
             order = np.argsort(support.renamed_lead, kind="stable")
@@ -679,18 +678,25 @@ class _State:
             for start in range(0, n_members, _CANDIDATE_ROWS):
                 chunk = order[start : start + _CANDIDATE_ROWS]
                 blocks.append((chunk, support.candidates(chunk, marks, n_old)))
+            expected = support.indices.shape[0]
         else:
             # Density of the map from a sample of rows spread over all members.
             sample = members[:: max(1, n_members // _DENSITY_SAMPLE)] @ clusters_t
             sample -= sample.max(axis=1, keepdims=True)
-            if np.count_nonzero(sample > _SPARSE_LOGIT_FLOOR) > DENSE_FRACTION * sample.size:
+            kept_in_sample = np.count_nonzero(sample > _SPARSE_LOGIT_FLOOR)
+            if kept_in_sample > DENSE_FRACTION * sample.size:
                 return False
+            expected = int(kept_in_sample / sample.shape[0] * n_members)
             step = max(8, _BLOCK_ELEMS // max(n_clusters, 1))
             blocks = [
                 (slice(start, min(start + step, n_members)), None)
                 for start in range(0, n_members, step)
             ]
-        done = 0
+        # The map's entries go straight into buffers sized from the expected count (grown if
+        # short): no list of blocks to concatenate, i.e. no second copy of the map at its peak.
+        data = np.empty(int(expected * 1.2) + 1024)
+        indices = np.empty(data.shape[0], dtype=np.int32)
+        done = nnz = 0
         for rows, candidates in blocks:
             block_members = members[rows]
             block_clusters = clusters_t if candidates is None else clusters_t[:, candidates]
@@ -713,12 +719,19 @@ class _State:
             value *= np.repeat(1.0 / norm, block_counts)
             counts[done : done + n_rows] = block_counts
             done += n_rows
-            cols.append((col if candidates is None else candidates[col]).astype(np.int32))
-            values.append(value)
-        indptr = np.zeros(n_members + 1, dtype=np.int64)
+            if nnz + value.shape[0] > data.shape[0]:
+                size = max(int(data.shape[0] * 1.5), nnz + value.shape[0])
+                data = np.concatenate([data[:nnz], np.empty(size - nnz)])
+                indices = np.concatenate([indices[:nnz], np.empty(size - nnz, dtype=np.int32)])
+            data[nnz : nnz + value.shape[0]] = value
+            indices[nnz : nnz + value.shape[0]] = col if candidates is None else candidates[col]
+            nnz += value.shape[0]
+        index_type = np.int32 if nnz < np.iinfo(np.int32).max else np.int64
+        indptr = np.zeros(n_members + 1, dtype=index_type)
         np.cumsum(counts, out=indptr[1:])
         probs = sparse.csr_matrix(
-            (np.concatenate(values), np.concatenate(cols), indptr), shape=(n_members, n_clusters)
+            (data[:nnz], indices[:nnz].astype(index_type, copy=False), indptr),
+            shape=(n_members, n_clusters),
         )
         if order is not None:
             probs = probs[np.argsort(order, kind="stable")]
@@ -846,17 +859,12 @@ class _Support:
 
     @staticmethod
     def of(matrix: sparse.csr_matrix, lead: np.ndarray | None = None) -> _Support:
-        """The support of `matrix`; `lead` if known (the update's argmax), else found."""
+        """The support of `matrix`; `lead` if known (the update's argmax), else each row's first
+        nonzero column (a key that only orders rows into blocks; no pass over all entries)."""
         if lead is None:
-            counts = np.diff(matrix.indptr)
-            lead = np.zeros(matrix.shape[0], dtype=np.int64)
-            rows = np.flatnonzero(counts)
-            if rows.size:
-                top = np.maximum.reduceat(matrix.data, matrix.indptr[rows])
-                row_of = np.repeat(np.arange(matrix.shape[0]), counts)
-                hits = np.flatnonzero(matrix.data == np.repeat(top, counts[rows]))
-                first_rows, first = np.unique(row_of[hits], return_index=True)
-                lead[first_rows] = matrix.indices[hits[first]]
+            starts = np.minimum(matrix.indptr[:-1], max(matrix.indices.shape[0] - 1, 0))
+            lead = matrix.indices[starts] if matrix.indices.shape[0] else np.zeros(0, np.int64)
+            lead = np.where(np.diff(matrix.indptr) > 0, lead, 0)
         return _Support(matrix.indptr, matrix.indices, lead)
 
     def renamed(self, target: np.ndarray) -> _Support:
@@ -996,8 +1004,11 @@ def _copy_groups(q: np.ndarray, up: Map | None, tol: float) -> np.ndarray:
     far = np.abs(q[candidates] - q[reference]).max(axis=1) > tol
     if up is not None and sparse.issparse(up):
         up = sparse.csr_matrix(up)
-        diff = abs(up[candidates] - up[reference])
-        far |= diff.max(axis=1).toarray().ravel() > tol
+        step = max(1, _BLOCK_ELEMS // max(1, up.nnz // max(1, up.shape[0])))  # bounded temporaries
+        for start in range(0, candidates.shape[0], step):
+            block = slice(start, start + step)
+            diff = abs(up[candidates[block]] - up[reference[block]])
+            far[block] |= diff.max(axis=1).toarray().ravel() > tol
     elif up is not None:
         step = max(1, _BLOCK_ELEMS // max(up.shape[1], 1))  # bounded temporaries
         for start in range(0, candidates.shape[0], step):
