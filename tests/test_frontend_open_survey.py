@@ -191,3 +191,29 @@ def test_fidelity_benchmark_pairs_seen_steps_by_position_across_houses():
     assert fidelity._seen(ours, ref) == (0.5, 0.5)  # keyed by step id it would give 0.0
     with pytest.raises(ValueError):
         fidelity._seen(ours, scores([True], [True]))
+
+
+def test_frontend_markdown_names_the_survey_and_the_containers_opened():
+    from ashita.eval.frontend_metrics import score_frontend
+    from ashita.eval.rgbd import frontend_markdown
+    from ashita.eval.world import SceneObject
+
+    objects = [SceneObject(0, "cabinet", (0.0, 0.0, 0.5), (1.0, 0.4, 1.0))]
+    scores = score_frontend(
+        np.array([[0.0, 0.0, 0.5]]), np.array([[1.0, 0.4, 1.0]]), np.array([0]), objects, [0]
+    ).to_json()
+    house = {"house": "h", "frontend": scores, "stats": {}}
+    for survey, stats, cell in (
+        ("open", {"containers": 2, "opened_containers": ["cabinet", "shower"]}, "| 2 of 2 |"),
+        ("closed", {"containers": 2, "opened_containers": []}, "| 0 of 2 |"),
+        ("closed", {}, "| – |"),  # a record written before containers were counted
+    ):
+        report = {
+            "survey": survey,
+            "houses": [house | {"stats": stats}],
+            "frontend": scores,
+            "grounding_check": [],
+        }
+        text = frontend_markdown(report)
+        assert f"Survey: containers {'opened' if survey == 'open' else 'closed'}" in text
+        assert cell in text.splitlines()[6]
