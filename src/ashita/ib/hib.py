@@ -576,7 +576,8 @@ class _State:
         if support is None and previous is not None and sparse.issparse(previous):
             if previous.shape[0] * previous.shape[1] > FULL_UPDATE_ELEMS:
                 support = _Support.of(previous, self.best[k] if k == 1 else None)
-        self.maps[k] = None  # not read below; frees a dense map before the new one is allocated
+        del previous  # (the support keeps only the sparse map's indices)
+        self.maps[k] = None  # not read below; frees the old map before the new one is allocated
         features, offset = self.cluster_features(k)
         mass = self.mass[k]
         with np.errstate(divide="ignore"):
@@ -669,8 +670,14 @@ class _State:
         # ascending: a CSR over the rows in that order, put back in member order at the end.
         counts = np.empty(n_members, dtype=np.int64)
         blocks: list[tuple[np.ndarray | slice, np.ndarray | None]] = []
-        expected = 0
         order: np.ndarray | None = None
+        # Density of the map from a sample of rows spread over all members (all clusters).
+        sample = members[:: max(1, n_members // _DENSITY_SAMPLE)] @ clusters_t
+        sample -= sample.max(axis=1, keepdims=True)
+        kept_in_sample = np.count_nonzero(sample > _SPARSE_LOGIT_FLOOR)
+        if kept_in_sample > DENSE_FRACTION * sample.size:
+            return False
+        expected = int(kept_in_sample / sample.shape[0] * n_members)
         if support is not None and n_members * n_clusters > FULL_UPDATE_ELEMS:
             order = np.argsort(support.renamed_lead, kind="stable")
             marks = np.zeros(n_clusters, dtype=bool)
@@ -678,15 +685,7 @@ class _State:
             for start in range(0, n_members, _CANDIDATE_ROWS):
                 chunk = order[start : start + _CANDIDATE_ROWS]
                 blocks.append((chunk, support.candidates(chunk, marks, n_old)))
-            expected = support.indices.shape[0]
         else:
-            # Density of the map from a sample of rows spread over all members.
-            sample = members[:: max(1, n_members // _DENSITY_SAMPLE)] @ clusters_t
-            sample -= sample.max(axis=1, keepdims=True)
-            kept_in_sample = np.count_nonzero(sample > _SPARSE_LOGIT_FLOOR)
-            if kept_in_sample > DENSE_FRACTION * sample.size:
-                return False
-            expected = int(kept_in_sample / sample.shape[0] * n_members)
             step = max(8, _BLOCK_ELEMS // max(n_clusters, 1))
             blocks = [
                 (slice(start, min(start + step, n_members)), None)
@@ -833,6 +832,7 @@ class _State:
             if known is None:
                 known = _Support.of(previous, self.best[k] if k == 1 else None)
             self.support[k] = known.renamed(target)
+        del previous  # its values are not needed: freed before the merges below allocate
         self.mass[k] = new_mass
         self.joint[k] = merged.rows(self.joint[k])
         self.q[k] = self.joint[k] / np.maximum(new_mass, LOG_FLOOR)[:, None]
