@@ -4,6 +4,7 @@ decomposition when nothing fits, and roles in the initial-hierarchy answer."""
 from __future__ import annotations
 
 import importlib.util
+import json
 import re
 from pathlib import Path
 
@@ -146,3 +147,16 @@ def test_an_object_the_task_names_and_the_scene_lacks_stays_named(reasoner):
     assert "laptop" in {s["items"][0] for s in steps}
     # "watch" in "watch a movie" names no wristwatch.
     assert "watch" not in reasoner.mentioned_items("watch a movie on the couch")
+
+
+def test_switching_a_light_names_the_lamp_not_a_switch(reasoner):
+    def items(step):
+        query = type(
+            "Q", (), {"name": "items_for_subtask", "fields": {"task": "", "subtask": step}}
+        )
+        return json.loads(reasoner.answer(query()))["items"]
+
+    assert items("switch on the bathroom light") == ["lamp"]
+    assert items("turn off the light in the hall") == ["lamp"]
+    assert items("flip the light switch") == ["light switch"]  # the switch itself, when named
+    assert "lamp" in items("put the lamp on the desk")

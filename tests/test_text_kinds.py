@@ -65,3 +65,10 @@ def test_tables_state_their_provenance():
     raw = json.loads((resources.files("ashita.text") / kinds.KINDS_RESOURCE).read_text())
     assert raw["format"] == "ashita.kinds/1"
     assert "bddl 3.6.0" in raw["about"] and "MIT" in raw["licence"]
+
+
+def test_a_light_is_a_lamp():
+    from ashita.text.kinds import same_kind
+
+    assert same_kind("light", "lamp") and same_kind("ceiling light", "ceiling lamp")
+    assert not same_kind("light switch", "lamp")

@@ -102,6 +102,7 @@ _MERGED: dict[str, str] = {
     "coffee_cup.n.01": "cup.n.01",
     "electric_refrigerator.n.01": "refrigerator.n.01",
     "photograph.n.01": "painting.n.01",
+    "light.n.02": "lamp.n.01",  # "switch on the bathroom light": the lamp
 }
 # Synsets too general to make two things the same kind.
 _GENERAL_DEPTH = 3

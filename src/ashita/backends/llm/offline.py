@@ -159,7 +159,10 @@ def _kinds_in(text: str) -> frozenset[str]:
     of a two-word name ("dining table") does not name a kind of its own ("table")."""
     from ashita.text.kinds import exact_kind_of
 
-    words = [w for w in re.findall(r"[a-z]+", text.lower()) if w not in STOP_WORDS]
+    raw = re.findall(r"[a-z]+", text.lower())
+    if raw[1:2] in (["on"], ["off"]):
+        raw = raw[1:]  # "switch on the light": the first word is a verb
+    words = [w for w in raw if w not in STOP_WORDS]
     kinds: set[str] = set()
     used = [False] * len(words)
     for k in range(len(words) - 1):
@@ -315,6 +318,8 @@ class OfflineReasoner:
             if n == 1 and phrase[0] in _NOT_AN_OBJECT:
                 continue
             for start in range(len(words) - n + 1):
+                if n == 1 and start == 0 and words[1:2] in (["on"], ["off"]):
+                    continue  # "switch on the light", "turn off the tv": a verb, not an item
                 if tuple(words[start : start + n]) == phrase and not any(taken[start : start + n]):
                     taken[start : start + n] = [True] * n
                     found.append((start, item))
@@ -798,6 +803,18 @@ class OfflineReasoner:
     def _items_for_subtask(self, fields: dict) -> dict:
         subtask = str(fields["subtask"])
         named = self.mentioned_items(subtask)
+        if not named:
+            # An object named by a word of its kind the knowledge lists under another name ("the
+            # bathroom light": a lamp).
+            from ashita.text.kinds import kind_name
+
+            named = [
+                item
+                for item in dict.fromkeys(
+                    self.resolve_item(kind_name(k)) for k in sorted(_kinds_in(subtask))
+                )
+                if item is not None
+            ]
         if named:
             return {"items": named[:3]}
         task = str(fields.get("task", ""))
