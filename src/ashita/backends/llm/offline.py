@@ -805,13 +805,14 @@ class OfflineReasoner:
         named = self.mentioned_items(subtask)
         if not named:
             # An object named by a word of its kind the knowledge lists under another name ("the
-            # bathroom light": a lamp).
+            # bathroom light": a lamp). A step's first word is its verb ("brush your teeth").
             from ashita.text.kinds import kind_name
 
+            rest = subtask.split(None, 1)[1] if len(subtask.split()) > 1 else ""
             named = [
                 item
                 for item in dict.fromkeys(
-                    self.resolve_item(kind_name(k)) for k in sorted(_kinds_in(subtask))
+                    self.resolve_item(kind_name(k)) for k in sorted(_kinds_in(rest))
                 )
                 if item is not None
             ]
