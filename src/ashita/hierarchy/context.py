@@ -259,11 +259,13 @@ def choose_instances(
 
     centres = np.concatenate(positions, axis=0)
     best_picks, best_total = best_given(centres[0])
-    scan = _scan_centres(unary, positions, config, groups, centres)
-    next(scan)  # the first centre's, as best_given(centres[0]) above
-    for picks, total in scan:
-        if total > best_total + 1e-12:
-            best_picks, best_total = picks, total
+    first = True
+    for block_picks, totals in _scan_centres(unary, positions, config, groups, centres):
+        for c, total in enumerate(totals.tolist()):
+            if first:  # the first centre's, as best_given(centres[0]) above
+                first = False
+            elif total > best_total + 1e-12:
+                best_picks, best_total = block_picks[:, c].tolist(), total
     for _ in range(config.refine_steps):
         centre = np.mean([positions[i][k] for i, k in enumerate(best_picks)], axis=0)
         picks, total = best_given(centre)
@@ -286,10 +288,11 @@ def _scan_centres(
 ):
     """`choose_instances`'s best_given for every centre, vectorised over blocks of centres.
 
-    Yields (picks, total) per centre in order, equal to best_given's (the same floating-point
-    operations in the same order): with `distinct_twins`, the items of a group take their best
-    instance not yet taken, in order of their best score (ties: lower index), as in best_given;
-    total is the sum of the picked scores in item order.
+    Yields per block of centres (picks (items, centres), totals (centres,)), each centre's equal
+    to best_given's (the same floating-point operations in the same order): with
+    `distinct_twins`, the items of a group take their best instance not yet taken, in order of
+    their best score (ties: lower index), as in best_given; total is the sum of the picked scores
+    in item order.
     """
     scale = 2 * config.sigma**2
     members: dict[int, list[int]] = {}
@@ -324,8 +327,7 @@ def _scan_centres(
         total = np.zeros(n_block)
         for i, score in enumerate(scores):
             total = total + score[everyone, picks[i]]
-        for c in range(n_block):
-            yield [int(v) for v in picks[:, c]], float(total[c])
+        yield picks, total
 
 
 def choice_posteriors(
