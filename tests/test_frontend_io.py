@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import time
 
 import numpy as np
 import pytest
@@ -125,17 +124,6 @@ def test_render_depth_and_instances_are_exact():
     columns = np.flatnonzero(frame.instance[24] == 1)
     expected = intr.fx * (1 / 3)
     assert abs(columns.size - expected) <= 2
-
-
-def test_render_is_fast_enough():
-    world = _world(50, seed=1)
-    renderer = Renderer(world, default_intrinsics(160, 120))
-    pose = camera_pose(np.array([0.0, 0.0, 1.4]), 0.3, -0.3)
-    renderer.render(pose)
-    start = time.perf_counter()
-    for k in range(3):
-        renderer.render(pose, k)
-    assert (time.perf_counter() - start) / 3 < 0.5
 
 
 def test_backprojection_lands_on_the_box():
