@@ -297,7 +297,7 @@ def smollm2_unavailable() -> str | None:
 
 
 def _register_local_model() -> None:
-    """Issue 12: the default pipeline with the bundled SmolLM2-135M (llama.cpp, in-process) as LLM.
+    """The default pipeline with the bundled SmolLM2-135M (llama.cpp, in-process) as LLM.
 
     Opt-in: on a CPU the model answers a question in seconds, so the row takes about a minute per
     task and mode (hours for the quick suite on 2 cores); `ashita bench --methods ashita,ashita-smollm2`
