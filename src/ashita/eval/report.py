@@ -452,10 +452,17 @@ def plot(report: BenchReport, path: str | os.PathLike) -> None:
             ax.set_title(f"{'grounding' if kind == 'grounding' else 'task analysis'} ({setting})")
             ax.grid(axis="y", alpha=0.3)
     axes[0][-1].legend(fontsize=7, loc="upper right")
+    _save_png(fig, path, dpi=110)
+
+
+def _save_png(fig: Any, path: str | os.PathLike, dpi: int) -> None:
+    """Write a matplotlib figure as PNG atomically, and close it."""
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
     buffer = io.BytesIO()
     try:
-        fig.savefig(buffer, format="png", dpi=110)
+        fig.savefig(buffer, format="png", dpi=dpi)
     finally:
         plt.close(fig)
     atomic_write_bytes(path, buffer.getvalue())
@@ -625,10 +632,4 @@ def plot_reliability(report: BenchReport, path: str | os.PathLike) -> None:
                 ax.legend(fontsize=6, loc="upper left")
             else:
                 ax.text(0.5, 0.5, "no records", ha="center", va="center", fontsize=8)
-    fig.tight_layout()
-    buffer = io.BytesIO()
-    try:
-        fig.savefig(buffer, format="png", dpi=100)
-    finally:
-        plt.close(fig)
-    atomic_write_bytes(path, buffer.getvalue())
+    _save_png(fig, path, dpi=100)

@@ -204,39 +204,35 @@ def kind_of(name: str) -> str | None:
 
 
 @functools.lru_cache(maxsize=8192)
-def ancestors(kind: str) -> tuple[str, ...]:
-    """Hypernyms of a kind, nearest first (breadth first, each once)."""
+def _hypernym_levels(kind: str) -> tuple[tuple[str, ...], ...]:
+    """The kind and its hypernyms by distance: level 0 is (kind,), level d the hypernyms first
+    reached after d steps up (breadth first, each once)."""
     _, parents, _ = _tables()
-    order: list[str] = []
+    levels: list[tuple[str, ...]] = [(kind,)]
     seen = {kind}
-    frontier = [kind]
-    while frontier:
+    while True:
         nxt = []
-        for s in frontier:
+        for s in levels[-1]:
             for p in parents.get(s, ()):
                 p = _MERGED.get(p, p)
                 if p not in seen:
                     seen.add(p)
-                    order.append(p)
                     nxt.append(p)
-        frontier = nxt
-    return tuple(order)
+        if not nxt:
+            return tuple(levels)
+        levels.append(tuple(nxt))
+
+
+def ancestors(kind: str) -> tuple[str, ...]:
+    """Hypernyms of a kind, nearest first (breadth first, each once)."""
+    return tuple(s for level in _hypernym_levels(kind)[1:] for s in level)
 
 
 def _depth_above(kind: str, ancestor: str) -> int | None:
-    _, parents, _ = _tables()
-    frontier, depth, seen = [kind], 0, {kind}
-    while frontier and depth <= _GENERAL_DEPTH:
-        if ancestor in frontier:
+    """How many levels `ancestor` is above `kind` (0: the same), if at most `_GENERAL_DEPTH`."""
+    for depth, level in enumerate(_hypernym_levels(kind)[: _GENERAL_DEPTH + 1]):
+        if ancestor in level:
             return depth
-        nxt = []
-        for s in frontier:
-            for p in parents.get(s, ()):
-                p = _MERGED.get(p, p)
-                if p not in seen:
-                    seen.add(p)
-                    nxt.append(p)
-        frontier, depth = nxt, depth + 1
     return None
 
 

@@ -154,14 +154,20 @@ _NOT_AN_OBJECT = frozenset("set watch match drink work lock collection".split())
 the room" is no television set, "watch the match" no wristwatch)."""
 
 
+def _verb_first(words: Sequence[str]) -> bool:
+    """Whether the first of `words` is a verb by its particle: "switch on the light", "turn off
+    the tv" (the switch and the turn are no items)."""
+    return words[1:2] in (["on"], ["off"])
+
+
 def _kinds_in(text: str) -> frozenset[str]:
     """Kinds (`ashita.text.kinds`) of the two- and one-word phrases of `text`, longest first: a word
     of a two-word name ("dining table") does not name a kind of its own ("table")."""
     from ashita.text.kinds import exact_kind_of
 
     raw = re.findall(r"[a-z]+", text.lower())
-    if raw[1:2] in (["on"], ["off"]):
-        raw = raw[1:]  # "switch on the light": the first word is a verb
+    if _verb_first(raw):
+        raw = raw[1:]
     words = [w for w in raw if w not in STOP_WORDS]
     kinds: set[str] = set()
     used = [False] * len(words)
@@ -318,8 +324,8 @@ class OfflineReasoner:
             if n == 1 and phrase[0] in _NOT_AN_OBJECT:
                 continue
             for start in range(len(words) - n + 1):
-                if n == 1 and start == 0 and words[1:2] in (["on"], ["off"]):
-                    continue  # "switch on the light", "turn off the tv": a verb, not an item
+                if n == 1 and start == 0 and _verb_first(words):
+                    continue
                 if tuple(words[start : start + n]) == phrase and not any(taken[start : start + n]):
                     taken[start : start + n] = [True] * n
                     found.append((start, item))
@@ -443,6 +449,12 @@ class OfflineReasoner:
         steps: list[dict] = []
         seen_targets: set[str] = set()
         seen_texts: set[str] = set()
+        decomposition: list[list[dict]] = []  # `decompose(task, scene)`, made once when needed
+
+        def decomposed() -> list[dict]:
+            if not decomposition:
+                decomposition.append(self.decompose(task, scene))
+            return decomposition[0]
 
         def add(step: dict) -> bool:
             target = step["items"][0]
@@ -477,7 +489,10 @@ class OfflineReasoner:
                     break
             chosen.append(a)
         if not chosen and scene:
-            chosen = self._agreeing_activity(task, scene, order, scores)
+            top = decomposed()[:1]
+            chosen = (
+                self._agreeing_activity(scene, order, scores, top[0]["items"][0]) if top else []
+            )
         quota = -(-limit // max(len(chosen), 1))  # ceil split between merged activities
         for a in chosen:
             taken = 0
@@ -487,14 +502,14 @@ class OfflineReasoner:
                 step = self._fit_step(sub, scene)
                 if step is not None and add(step):
                     taken += 1
-        missing = [] if chosen or not scene else self._missing_named(task, scene)
+        missing = [] if chosen or not scene else self._missing_named(task, scene, scores)
         for step in missing:
             add(step)
         if len(steps) < limit:
             # Objects the task itself names (or that are very relevant to it) get their steps
             # too; when too few steps fit, any object relevant enough does -- unless the task
             # names an object the scene lacks: then no look-alike stands in for it.
-            for step in self.decompose(task, scene):
+            for step in decomposed():
                 if len(steps) >= limit:
                     break
                 if (missing or len(steps) >= cfg.min_steps) and step[
@@ -517,13 +532,12 @@ class OfflineReasoner:
                 )
         return steps[:limit]
 
-    def _missing_named(self, task: str, scene: Sequence[str]) -> list[dict]:
+    def _missing_named(self, task: str, scene: Sequence[str], scores: np.ndarray) -> list[dict]:
         """A step for each known object the task names that the scene holds nothing of the kind
         of ("do some work on the computer" in a house without one): its item keeps the task's name,
         so grounding reports it absent instead of acting on a look-alike."""
         steps = []
         fit = self.subtask_scores(task)
-        scores = self.activity_scores(task)
         for item in self.mentioned_items(task):
             if self.scene_name(item, scene) is not None:
                 continue
@@ -544,16 +558,13 @@ class OfflineReasoner:
         return steps
 
     def _agreeing_activity(
-        self, task: str, scene: Sequence[str], order: Sequence[int], scores: np.ndarray
+        self, scene: Sequence[str], order: Sequence[int], scores: np.ndarray, target: str
     ) -> list[int]:
-        """No activity fits by its match alone: the best of the retrieved ones that matches at
-        least `agree_threshold` and acts on the object `decompose` finds most relevant to the task
-        (two independent signals, the text match and the task's object, agree), or none."""
+        """No activity fits by its match alone: the best of the retrieved ones (`order`, matches
+        `scores`) that matches at least `agree_threshold` and acts on `target`, the object
+        `decompose` finds most relevant to the task (two independent signals, the text match and
+        the task's object, agree), or none."""
         cfg = self.config
-        top = self.decompose(task, scene)[:1]
-        if not top:
-            return []
-        target = top[0]["items"][0]
         for a in order:
             if scores[a] < cfg.agree_threshold:
                 break
