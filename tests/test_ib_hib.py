@@ -441,6 +441,7 @@ def test_sparse_maps_give_the_dense_float32_solution(monkeypatch, seed):
     import ashita.ib.hib as hib
 
     relevance, chain = realistic_problem(n=150, seed=seed)
+    monkeypatch.setattr(hib, "FLOAT32_MIN_ELEMS", 0)  # every map's values in float32
     dense = solve_hib(relevance, chain, config=HIBConfig(beta=10))
     monkeypatch.setattr(hib, "SPARSE_MIN_ELEMS", 0)  # every map sparse, every update full
     monkeypatch.setattr(hib, "DENSE_FRACTION", 1.0)
@@ -455,6 +456,52 @@ def test_sparse_maps_give_the_dense_float32_solution(monkeypatch, seed):
     # With the sparse floor (entries below 1e-12 of their row's largest dropped): the partitions.
     assert default_floor.converged
     assert partition_agreement(composed_labels(default_floor), composed_labels(dense)) >= 0.99
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_float32_map_values_keep_the_float64_solution(monkeypatch, seed):
+    import ashita.ib.hib as hib
+
+    relevance, chain = realistic_problem(n=150, seed=seed)
+    wide = solve_hib(relevance, chain, config=HIBConfig(beta=10))  # small maps: float64 values
+    monkeypatch.setattr(hib, "FLOAT32_MIN_ELEMS", 0)
+    for sparse_min in (1 << 62, 0):  # dense, then sparse float32 maps
+        monkeypatch.setattr(hib, "SPARSE_MIN_ELEMS", sparse_min)
+        monkeypatch.setattr(hib, "DENSE_FRACTION", 1.0)
+        narrow = solve_hib(relevance, chain, config=HIBConfig(beta=10))
+        assert narrow.converged
+        for level in narrow.levels:  # outputs are float64, rows still distributions
+            assert level.active_p_s_given_prev.dtype == np.float64
+            np.testing.assert_allclose(level.p_s_given_prev.sum(axis=1), 1.0, atol=1e-6)
+        if sparse_min:
+            # Same entries rounded to float32 (2^-24 relative): the same partitions, and the
+            # objective within float32 rounding of the float64 maps' one.
+            assert narrow.iterations == wide.iterations
+            for a, b in zip(narrow.levels, wide.levels, strict=True):
+                np.testing.assert_array_equal(a.assignment, b.assignment)
+                np.testing.assert_allclose(a.p_s, b.p_s, atol=1e-5, rtol=0)
+            assert abs(narrow.objective[-1] - wide.objective[-1]) < 1e-4
+        assert partition_agreement(composed_labels(narrow), composed_labels(wide)) >= 0.99
+
+
+def test_float32_maps_meet_float64_operands_in_float64_blocks(monkeypatch):
+    from scipy import sparse
+
+    import ashita.ib.hib as hib
+
+    monkeypatch.setattr(hib, "_CAST_BLOCK_ELEMS", 7)  # many blocks
+    rng = np.random.default_rng(2)
+    probs = rng.dirichlet(np.full(6, 0.2), size=11).astype(np.float32)
+    probs[probs < 0.05] = 0
+    left, right = rng.normal(size=(3, 11)) * 1e-200, rng.normal(size=(6, 4)) * 1e-200
+    exact = probs.astype(np.float64)
+    for matrix in (probs, sparse.csr_matrix(probs)):
+        # (tiny operands: a float32 product would underflow to 0)
+        np.testing.assert_allclose(hib._left_product(left, matrix), left @ exact, rtol=1e-12)
+        np.testing.assert_allclose(hib._right_product(matrix, right), exact @ right, rtol=1e-12)
+    np.testing.assert_allclose(
+        hib._row_plogp(probs), np.sum(hib.xlogy(exact, exact), axis=1), rtol=1e-12
+    )
 
 
 def test_candidate_restricted_updates_keep_the_partitions(monkeypatch):

@@ -32,7 +32,7 @@ ratio of subnormal numbers, i.e. rounding noise. Dead clusters are dropped from 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Any, TypeAlias
@@ -369,6 +369,12 @@ def validate_problem(
 Map: TypeAlias = Any
 #: Maps with at least this many entries (members x clusters) are kept sparse under float32 logits.
 SPARSE_MIN_ELEMS = 1 << 20
+#: Maps with at least this many entries store their values in float32 under float32 logits
+#: (smaller maps: float64, as the strict rule's).
+FLOAT32_MIN_ELEMS = 1 << 20
+#: Problems of at least this many (N^2) Kronecker entries merge near-copies of a level together
+#: with the identity levels above at the start (float32 logits; `_State._start_merge`).
+START_MERGE_MIN_ELEMS = 1 << 20
 #: Sparse updates over more entries than this take their candidate clusters from the previous map.
 FULL_UPDATE_ELEMS = 1 << 24
 #: A sparse update whose first row block keeps more than this fraction of its entries is dense.
@@ -395,6 +401,9 @@ _EXP_FLOOR_32 = np.exp(_LOGIT_FLOOR_32)
 SPARSE_FLOOR = 1e-12
 _SPARSE_LOGIT_FLOOR = np.float32(np.log(SPARSE_FLOOR))
 _SPARSE_EXP_FLOOR = np.exp(_SPARSE_LOGIT_FLOOR)
+# Entries of a float32 map converted to float64 at a time when it meets float64 operands (masses,
+# joints, lifted features): bounded temporaries (8 MB), never a float64 copy of the whole map.
+_CAST_BLOCK_ELEMS = 1 << 20
 # Largest rise of the objective between iterations still counted as rounding (`HIBResult.monotone`).
 MONOTONE_SLACK = 1e-12
 
@@ -476,7 +485,7 @@ class _State:
         if matrix is None:
             size = self.mass[j - 1].shape[0]
             matrix = (
-                sparse.identity(size, format="csr")
+                sparse.identity(size, dtype=self._map_dtype(size, size), format="csr")
                 if self._sparse_size(size, size)
                 else np.eye(size)
             )
@@ -484,10 +493,40 @@ class _State:
         return matrix
 
     def _sparse_size(self, n_members: int, n_clusters: int) -> bool:
-        """Whether a map of this shape is kept sparse: float32 logits (entries below exp(-80) of
-        their row's largest are exact zeros, so the sparse map holds exactly the nonzeros) and
-        at least SPARSE_MIN_ELEMS entries (small maps stay dense: no sparse overhead)."""
+        """Whether a map of this shape is kept sparse (when sparse enough): float32 logits
+        (entries below exp(-80) of their row's largest are exact zeros, so the sparse map holds
+        exactly the nonzeros) and at least SPARSE_MIN_ELEMS entries (small maps stay dense: no
+        sparse overhead)."""
         return self.dtype == np.float32 and n_members * n_clusters >= SPARSE_MIN_ELEMS
+
+    def _map_dtype(self, n_members: int, n_clusters: int) -> type:
+        """Storage of a map's values: float32 for maps of at least FLOAT32_MIN_ELEMS entries under
+        float32 logits (half the memory; the values have float32 precision already, from the
+        float32 exp), else float64 (small maps: results as before). Masses, joints and lifted
+        features are always summed in float64 (`_left_product`, `_right_product`)."""
+        if self.dtype == np.float32 and n_members * n_clusters >= FLOAT32_MIN_ELEMS:
+            return np.float32
+        return np.float64
+
+    def _start_merge(self, k: int) -> bool:
+        """Whether compaction of level k merges the levels above along with it: large problems
+        (float32 logits, N^2 >= START_MERGE_MIN_ELEMS) at the start, when every map above level k
+        is still the identity of the Kronecker start.
+
+        Then two clusters of level k whose p(t_k|s_k) agree (so do p(t_j|s_k), j > k, through
+        the chain) are copies together with the clusters of every level above they map to: the
+        whole column is merged, the maps above stay identities over fewer clusters. Without it
+        these near-copies are merged one iteration later, after the first update of the level
+        above has formed an A_{k} x A_{k+1} map over all of them (the first iteration's peak
+        of memory and time on large problems)."""
+        if k >= self.n or self.dtype != np.float32:
+            return False
+        size = self.mass[k].shape[0]
+        if size * size < START_MERGE_MIN_ELEMS:
+            return False
+        return all(
+            self.maps[j] is None and self.mass[j].shape[0] == size for j in range(k + 1, self.n + 1)
+        )
 
     def bury(self, j: int, dying: np.ndarray) -> None:
         """Set clusters of level j whose mass fell below MASS_FLOOR to exactly zero mass.
@@ -500,8 +539,17 @@ class _State:
             self._bury_sparse(j, dying, probs)
             return
         probs[:, dying] = 0.0
-        sums = probs.sum(axis=1)
         alive_prior = np.where(dying, 0.0, self.mass[j])
+        if probs.dtype == np.float32:
+            # The same steps in place (no float64 or fancy-indexed copy of the map).
+            sums = probs.sum(axis=1, dtype=np.float64)
+            empty = sums <= 0
+            probs *= (1.0 / np.where(empty, 1.0, sums))[:, None]
+            probs[empty] = alive_prior / alive_prior.sum()
+            self.row_plogp[j] = _row_plogp(probs)
+            self.mass[j] = _left_product(self.mass[j - 1][None, :], probs)[0]
+            return
+        sums = probs.sum(axis=1)
         empty = sums <= 0
         probs[~empty] /= sums[~empty, None]
         # A member that fed only dying clusters has mass below the floor itself: give it the prior.
@@ -530,10 +578,11 @@ class _State:
             counts = np.diff(probs.indptr)
         self.maps[j] = probs
         rows = np.repeat(np.arange(probs.shape[0]), counts)
+        values = probs.data.astype(np.float64)
         self.row_plogp[j] = np.bincount(
-            rows, weights=xlogy(probs.data, probs.data), minlength=probs.shape[0]
+            rows, weights=xlogy(values, values), minlength=probs.shape[0]
         )
-        self.mass[j] = np.asarray(probs.T @ self.mass[j - 1]).ravel()
+        self.mass[j] = _left_product(self.mass[j - 1][None, :], probs)[0]
 
     def cluster_features(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Clusters' side of the level-k distance: (A_k, W_k) features and (A_k,) offsets.
@@ -555,7 +604,7 @@ class _State:
                 assert offset is not None
                 stacked = np.concatenate([features, offset[:, None]], axis=1)
                 up = self.maps[i + 1]
-                lifted = stacked if up is None else np.asarray(up @ stacked)
+                lifted = stacked if up is None else _right_product(up, stacked)
                 features = np.concatenate([own, lifted[:, :-1]], axis=1)
                 offset = neg_entropy + lifted[:, -1]
         assert features is not None and offset is not None
@@ -577,6 +626,10 @@ class _State:
             if previous.shape[0] * previous.shape[1] > FULL_UPDATE_ELEMS:
                 support = _Support.of(previous, self.best[k] if k == 1 else None)
         del previous  # (the support keeps only the sparse map's indices)
+        # Handed to `_update_sparse` through the state, which drops it once its candidate blocks
+        # are known (its indices are as large as the previous map's).
+        self.support[k] = support
+        del support
         self.maps[k] = None  # not read below; frees the old map before the new one is allocated
         features, offset = self.cluster_features(k)
         mass = self.mass[k]
@@ -596,9 +649,12 @@ class _State:
         single = self.dtype == np.float32
         floor = _LOGIT_FLOOR_32 if single else LOGIT_FLOOR
         if self._sparse_size(n_members, n_clusters):
-            if self._update_sparse(k, members, clusters_t, support):
+            if self._update_sparse(k, members, clusters_t):
                 return
-        probs = np.empty((n_members, n_clusters))
+        self.support[k] = None
+        # Large maps (float32 logits) are stored in float32: half the memory, and their values
+        # have float32 precision already; masses and joints are still summed in float64.
+        probs = np.empty((n_members, n_clusters), dtype=self._map_dtype(n_members, n_clusters))
         plogp = np.empty(n_members)
         best = np.empty(n_members, dtype=np.int64)
         step = max(8, _BLOCK_ELEMS // max(n_clusters, 1))
@@ -626,7 +682,7 @@ class _State:
             else:
                 np.exp(logits, out=block)
                 plogp_num = np.einsum("ij,ij->i", block, logits)
-            norm = block.sum(axis=1)
+            norm = block.sum(axis=1, dtype=np.float64)
             # sum_c p log p = sum_c e^l l / Z - log Z, with e^l = Z p.
             plogp[start:stop] = plogp_num / norm - np.log(norm)
             block *= (1.0 / norm)[:, None]
@@ -640,7 +696,6 @@ class _State:
         k: int,
         members: np.ndarray,
         clusters_t: np.ndarray,
-        support: _Support | None,
     ) -> bool:
         """`update` (float32) into a sparse map: only the entries above the floor are kept.
 
@@ -654,7 +709,7 @@ class _State:
         beta = 10), not with members x clusters, and exp() runs only on the kept entries.
 
         Candidates: while members x clusters exceeds FULL_UPDATE_ELEMS and the previous map is
-        known (`support`, its columns merged as the clusters were), a block of rows gets logits
+        known (`support[k]`, its columns merged as the clusters were), a block of rows gets logits
         only for the clusters some row of the block had a nonzero entry for in the previous
         iteration; rows are blocked in order of their previous most likely cluster, so a block's
         rows share most of their support. Clusters only merge or die between iterations, and an
@@ -664,6 +719,8 @@ class _State:
         of points with the strict solution's clusters).
         """
         n_members, n_clusters = members.shape[0], clusters_t.shape[1]
+        support = self.support[k]
+        self.support[k] = None
         plogp = np.empty(n_members)
         best = np.empty(n_members, dtype=np.int64)
         # Entries are produced block by block in the order of `order`'s rows, each row's columns
@@ -685,6 +742,7 @@ class _State:
             for start in range(0, n_members, _CANDIDATE_ROWS):
                 chunk = order[start : start + _CANDIDATE_ROWS]
                 blocks.append((chunk, support.candidates(chunk, marks, n_old)))
+            del support  # its indices are not needed any more: freed before the new map is built
         else:
             step = max(8, _BLOCK_ELEMS // max(n_clusters, 1))
             blocks = [
@@ -693,7 +751,8 @@ class _State:
             ]
         # The map's entries go straight into buffers sized from the expected count (grown if
         # short): no list of blocks to concatenate, i.e. no second copy of the map at its peak.
-        data = np.empty(int(expected * 1.2) + 1024)
+        store = self._map_dtype(n_members, n_clusters)
+        data = np.empty(int(expected * 1.2) + 1024, dtype=store)
         indices = np.empty(data.shape[0], dtype=np.int32)
         done = nnz = 0
         for rows, candidates in blocks:
@@ -720,20 +779,25 @@ class _State:
             done += n_rows
             if nnz + value.shape[0] > data.shape[0]:
                 size = max(int(data.shape[0] * 1.5), nnz + value.shape[0])
-                data = np.concatenate([data[:nnz], np.empty(size - nnz)])
+                data = np.concatenate([data[:nnz], np.empty(size - nnz, dtype=store)])
                 indices = np.concatenate([indices[:nnz], np.empty(size - nnz, dtype=np.int32)])
             data[nnz : nnz + value.shape[0]] = value
             indices[nnz : nnz + value.shape[0]] = col if candidates is None else candidates[col]
             nnz += value.shape[0]
+        # Trimmed to the entries (in place: realloc shrinks without a copy), so the map holds no
+        # slack from the estimate.
+        data.resize(nnz, refcheck=False)
+        indices.resize(nnz, refcheck=False)
         index_type = np.int32 if nnz < np.iinfo(np.int32).max else np.int64
         indptr = np.zeros(n_members + 1, dtype=index_type)
         np.cumsum(counts, out=indptr[1:])
         probs = sparse.csr_matrix(
-            (data[:nnz], indices[:nnz].astype(index_type, copy=False), indptr),
+            (data, indices.astype(index_type, copy=False), indptr),
             shape=(n_members, n_clusters),
         )
+        del data, indices
         if order is not None:
-            probs = probs[np.argsort(order, kind="stable")]
+            probs = probs[np.argsort(order, kind="stable")]  # (the row-ordered copy is freed)
         self.maps[k] = probs
         self.row_plogp[k] = plogp
         self.best[k] = best
@@ -784,17 +848,19 @@ class _State:
         mass = self.mass[k]
         alive = mass > 0
         up = self.maps[k + 1] if k < self.n else None
-        # Under the identity map above (the start) no two clusters are copies.
+        # Under the identity map above (the start) no two clusters are copies, unless the
+        # levels above are merged with them (`_start_merge`).
+        start = self._start_merge(k)
         groups = np.where(
             alive,
             np.arange(mass.shape[0])
-            if k < self.n and up is None
+            if k < self.n and up is None and not start
             else _copy_groups(self.q[k], up, tol),
             -1,
         )
         if alive.all() and np.unique(groups).shape[0] == groups.shape[0]:
             return
-        if k < self.n:
+        if k < self.n and not start:
             self.dense_map(k + 1)  # formed while mass[k] still has its old size
         # Active clusters are renumbered in order of their first original, so ordering stays stable.
         _, first, inverse = np.unique(groups, return_index=True, return_inverse=True)
@@ -810,14 +876,9 @@ class _State:
         within = np.zeros_like(mass)
         within[rows] = mass[rows] / new_mass[target[rows]]
         # Originals: rewrite group and share through the merge.
-        old_group = self.group[k]
-        old_alive = old_group >= 0
-        new_group = np.full_like(old_group, -1)
-        new_share = np.zeros_like(self.share[k])
-        new_group[old_alive] = target[old_group[old_alive]]
-        new_share[old_alive] = self.share[k][old_alive] * within[old_group[old_alive]]
-        new_group[new_share == 0] = -1
-        self.group[k], self.share[k] = new_group, new_share
+        self.group[k], self.share[k] = _merged_originals(
+            self.group[k], self.share[k], target, within
+        )
         # maps[k]'s columns are not merged: `update(k)` rewrites maps[k] before anything reads it
         # (compaction runs only right before the update of its level). A sparse map's support is
         # kept, relabelled: it gives `update(k)` its candidate clusters.
@@ -836,12 +897,29 @@ class _State:
         self.mass[k] = new_mass
         self.joint[k] = merged.rows(self.joint[k])
         self.q[k] = self.joint[k] / np.maximum(new_mass, LOG_FLOOR)[:, None]
-        if k < self.n:
+        if start:
+            # The levels above, still the identity over level k's clusters, merge the same way:
+            # their clusters stand for the same mass and p(t_j|.) = p(t_k|.) @ p(t_j|t_k).
+            for j in range(k + 1, self.n + 1):
+                self.group[j], self.share[j] = _merged_originals(
+                    self.group[j], self.share[j], target, within
+                )
+                self.mass[j] = new_mass.copy()
+                self.joint[j] = merged.rows(self.joint[j])
+                self.q[j] = self.joint[j] / np.maximum(new_mass, LOG_FLOOR)[:, None]
+                self.row_plogp[j] = np.zeros(new_mass.shape[0])
+                self.best[j] = np.arange(new_mass.shape[0])
+        elif k < self.n:
             # Merged members' rows above are copies; their mass-weighted mean keeps rounding exact.
             denom = np.maximum(new_mass, LOG_FLOOR)
             above = self.maps[k + 1]
             assert above is not None  # formed above, before the merge
-            self.maps[k + 1] = _scale_rows(merged.weighted_rows(above, mass), 1.0 / denom)
+            if above.dtype == np.float32:
+                # The same mean with the weights mass / merged mass (<= 1) in float32: no float64
+                # copy of the map (masses themselves can be far below float32's range).
+                self.maps[k + 1] = merged.weighted_rows(above, within.astype(np.float32))
+            else:
+                self.maps[k + 1] = _scale_rows(merged.weighted_rows(above, mass), 1.0 / denom)
             self.row_plogp[k + 1] = merged.rows(self.row_plogp[k + 1] * mass) / denom
         # Levels above are unchanged: they see level k only through sums over copies.
 
@@ -947,13 +1025,27 @@ class _GroupSum:
                 ),
                 shape=self.aggregation.shape,
             )
-            out = weighted @ matrix
+            out = weighted @ matrix  # float32 weights and map: a float32 result
             return out.tocsr() if sparse.issparse(out) else np.asarray(out)
         out = matrix[self.first]
         out *= weights[self.first, None]
         for groups, members in self.extras:
             out[groups] += matrix[members] * weights[members, None]
         return out
+
+
+def _merged_originals(
+    group: np.ndarray, share: np.ndarray, target: np.ndarray, within: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Originals' active cluster and share after compaction: active cluster a became target[a]
+    (-1: dead) and holds within[a] of its mass."""
+    alive = group >= 0
+    new_group = np.full_like(group, -1)
+    new_share = np.zeros_like(share)
+    new_group[alive] = target[group[alive]]
+    new_share[alive] = share[alive] * within[group[alive]]
+    new_group[new_share == 0] = -1
+    return new_group, new_share
 
 
 def _prune_originals(
@@ -1024,14 +1116,74 @@ def _formed(matrix: Map | None) -> np.ndarray:
     """A map after the loop, dense: every level was updated at least once, so none is the
     identity, and the active clusters are few by then."""
     assert matrix is not None
-    return matrix.toarray() if sparse.issparse(matrix) else matrix
+    dense = matrix.toarray() if sparse.issparse(matrix) else matrix
+    return dense.astype(np.float64, copy=False)
+
+
+def _blocks64(matrix: Map) -> Iterator[tuple[int, int, Map]]:
+    """(start, stop, rows start:stop of a float32 map in float64), blocks of about
+    _CAST_BLOCK_ELEMS stored entries. A sparse block shares the map's indices (views): only its
+    values are copied, in float64."""
+    n_rows = matrix.shape[0]
+    if not sparse.issparse(matrix):
+        step = max(1, _CAST_BLOCK_ELEMS // max(matrix.shape[1], 1))
+        for start in range(0, n_rows, step):
+            stop = min(start + step, n_rows)
+            yield start, stop, matrix[start:stop].astype(np.float64)
+        return
+    indptr = matrix.indptr
+    # Row boundaries every ~_CAST_BLOCK_ELEMS entries (at least one row per block).
+    cuts = np.searchsorted(indptr, np.arange(0, int(indptr[-1]), _CAST_BLOCK_ELEMS), side="right")
+    bounds = np.unique(np.concatenate([[0], np.maximum(cuts - 1, 0), [n_rows]]))
+    for start, stop in zip(bounds[:-1].tolist(), bounds[1:].tolist(), strict=True):
+        lo, hi = int(indptr[start]), int(indptr[stop])
+        block = sparse.csr_matrix(
+            (
+                matrix.data[lo:hi].astype(np.float64),
+                matrix.indices[lo:hi],
+                indptr[start : stop + 1] - lo,
+            ),
+            shape=(stop - start, matrix.shape[1]),
+        )
+        yield start, stop, block
 
 
 def _left_product(left: np.ndarray, matrix: Map) -> np.ndarray:
-    """left @ matrix, dense result, for a dense or sparse (CSR) map."""
+    """left @ matrix, dense result, for a dense or sparse (CSR) map.
+
+    A float32 map is multiplied in float64, a block of its rows at a time (masses and joints
+    keep float64 range and precision; no float64 copy of the whole map)."""
+    if matrix.dtype != np.float32:
+        if sparse.issparse(matrix):
+            return np.ascontiguousarray(np.asarray(matrix.T @ left.T).T)
+        return left @ matrix
     if sparse.issparse(matrix):
-        return np.ascontiguousarray(np.asarray(matrix.T @ left.T).T)
-    return left @ matrix
+        out_t = np.zeros((matrix.shape[1], left.shape[0]))
+        for start, stop, block in _blocks64(matrix):
+            out_t += np.asarray(block.T @ left[:, start:stop].T)
+        return np.ascontiguousarray(out_t.T)
+    out = np.zeros((left.shape[0], matrix.shape[1]))
+    for start, stop, block in _blocks64(matrix):
+        out += left[:, start:stop] @ block
+    return out
+
+
+def _right_product(matrix: Map, right: np.ndarray) -> np.ndarray:
+    """matrix @ right, dense float64 result; a float32 map in float64 row blocks."""
+    if matrix.dtype != np.float32:
+        return np.asarray(matrix @ right)
+    out = np.empty((matrix.shape[0], right.shape[1]))
+    for start, stop, block in _blocks64(matrix):
+        out[start:stop] = np.asarray(block @ right)
+    return out
+
+
+def _row_plogp(matrix: np.ndarray) -> np.ndarray:
+    """sum_c p log p per row of a dense map, in float64 row blocks."""
+    out = np.empty(matrix.shape[0])
+    for start, stop, block in _blocks64(matrix):
+        out[start:stop] = np.sum(xlogy(block, block), axis=1)
+    return out
 
 
 def _scale_rows(matrix: Map, scale: np.ndarray) -> Map:
