@@ -13,6 +13,11 @@ the fraction of points whose clusters at every level equal the strict solution's
 the settled solution mapped to the strict cluster holding most of its points), plus the log-log
 slope of the settled solver's CPU time against N. On a shared machine, CPU time is the figure to
 compare; wall time includes waiting for the cores.
+
+For N <= --wide-max the settled solver also runs with float64 map values and without the start
+merge (`FLOAT32_MIN_ELEMS` and `START_MERGE_MIN_ELEMS` out of reach: the settled solver before
+both): its CPU time and peak, and the fraction of points whose clusters equal the default
+solver's (the accuracy of float32 map values and of the start merge).
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ import tracemalloc
 
 import numpy as np
 
+import ashita.ib.hib as hib_module
 from ashita.ib.hib import HIBConfig, StopRule, solve_hib
 from hib_problem import realistic_problem
 from hib_reference import reference_hib
@@ -63,6 +69,16 @@ def labels_of(result) -> np.ndarray:
     return composed_labels([level.assignment for level in result.levels])
 
 
+def solve_wide(relevance, chain, config):
+    """The settled solver with float64 map values and no start merge (as before both)."""
+    saved = hib_module.FLOAT32_MIN_ELEMS, hib_module.START_MERGE_MIN_ELEMS
+    hib_module.FLOAT32_MIN_ELEMS = hib_module.START_MERGE_MIN_ELEMS = 1 << 62
+    try:
+        return solve_hib(relevance, chain, config=config)
+    finally:
+        hib_module.FLOAT32_MIN_ELEMS, hib_module.START_MERGE_MIN_ELEMS = saved
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[300, 1000, 2000, 5000, 10000])
@@ -71,6 +87,12 @@ def main() -> None:
     )
     parser.add_argument(
         "--reference-max", type=int, default=300, help="largest N for the reference"
+    )
+    parser.add_argument(
+        "--wide-max",
+        type=int,
+        default=10000,
+        help="largest N for the settled solver with float64 map values, no start merge",
     )
     parser.add_argument("--beta", type=float, default=10.0)
     args = parser.parse_args()
@@ -81,9 +103,9 @@ def main() -> None:
         "| N | settled wall s | settled CPU s | it | conv | active | peak MiB "
         "| strict wall s | strict CPU s | it | conv | peak MiB | CPU ratio | same partitions "
         "| reference wall s | reference CPU s | it | ref/settled CPU | ref/strict CPU "
-        "| ref = strict assignments |"
+        "| ref = strict assignments | f64 maps CPU s | it | peak MiB | same partitions as f64 maps |"
     )
-    print("|" + "---|" * 20)
+    print("|" + "---|" * 24)
     sizes, cpus = [], []
     for n in args.sizes:
         relevance, chain = realistic_problem(n)
@@ -132,6 +154,16 @@ def main() -> None:
             ]
         else:
             cells += ["-"] * 6
+        if n <= args.wide_max:
+            wide, _, w_cpu, w_peak = timed(lambda: solve_wide(relevance, chain, settled_config))  # noqa: B023
+            cells += [
+                f"{w_cpu:.2f}",
+                str(wide.iterations),
+                f"{w_peak:.0f}",
+                f"{100 * partition_agreement(labels_of(settled), labels_of(wide)):.2f} %",
+            ]
+        else:
+            cells += ["-"] * 4
         print("| " + " | ".join(cells) + " |", flush=True)
     if len(sizes) >= 2:
         slope = np.polyfit(np.log(sizes), np.log(cpus), 1)[0]

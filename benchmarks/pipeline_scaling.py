@@ -11,7 +11,8 @@ on 20 m x 20 m. `building`: `ashita run` (task analysis) on a building tiled fro
 inventories (one house per 25 m x 25 m tile, real labels, positions uniform in the tile), with the
 first 1 and 3 of its task texts. Each case runs in its own process, so the peak resident memory
 (ru_maxrss) is that case's. Reported: wall and CPU time, peak RSS, time inside H-IB, per round the
-H-IB input size, iterations and whether it converged. `trace`: per H-IB iteration, objective and
+H-IB input size, iterations and whether it converged, and per H-IB solve the resident memory the
+pipeline holds when it starts and the process's peak when it returns (where the peak is). `trace`: per H-IB iteration, objective and
 number of primitives whose cluster changed, for rounds 1-3 (a plot with --plot).
 """
 
@@ -98,14 +99,16 @@ def one_case(kind: str, size: int, tasks: int) -> dict:
     from ashita.pipeline import Mode, PipelineConfig, initial_hierarchy, run_pipeline
 
     hib_cpu = [0.0]
+    hib_memory: list[tuple[float, float]] = []  # (RSS at the start, peak RSS at the end), MiB
     solve = bottom_up_module.solve_hib
 
     def timed_solve(*args, **kwargs):
-        start = time.process_time()
+        start, held = time.process_time(), resident_mib()
         try:
             return solve(*args, **kwargs)
         finally:
             hib_cpu[0] += time.process_time() - start
+            hib_memory.append((held, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024))
 
     bottom_up_module.solve_hib = timed_solve
     encoder = make_encoder()
@@ -143,7 +146,19 @@ def one_case(kind: str, size: int, tasks: int) -> dict:
             for entry in result.log
         ],
         "grounded": len(result.scene.groundings),
+        "hib_memory_mib": hib_memory,
     }
+
+
+def resident_mib() -> float:
+    """The process's resident memory now (VmRSS), MiB; 0 where /proc is not available."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return 0.0
 
 
 def run_case(kind: str, size: int, tasks: int = 0) -> dict:
@@ -161,9 +176,9 @@ def run_case(kind: str, size: int, tasks: int = 0) -> dict:
 def print_table(rows: list[dict]) -> None:
     print(
         "| case | N | tasks | items | wall s | CPU s | H-IB CPU s | peak RSS MiB "
-        "| rounds: kept / iterations / converged | grounded |"
+        "| rounds: kept / iterations / converged | grounded | H-IB solves: RSS at start / peak after, MiB |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         if "error" in r:
             print(f"| {r['kind']} | {r['size']} | {r['tasks']} | failed: {r['error']} |")
@@ -171,10 +186,11 @@ def print_table(rows: list[dict]) -> None:
         rounds = "; ".join(
             f"{x['kept']}/{x['iterations']}/{'y' if x['converged'] else 'n'}" for x in r["rounds"]
         )
+        memory = "; ".join(f"{held:.0f}/{peak:.0f}" for held, peak in r["hib_memory_mib"])
         print(
             f"| {r['kind']} | {r['size']} | {r['tasks']} | {r['items']} | {r['wall_s']:.1f} "
             f"| {r['cpu_s']:.1f} | {r['hib_cpu_s']:.1f} | {r['peak_rss_mib']:.0f} | {rounds} "
-            f"| {r['grounded']} |",
+            f"| {r['grounded']} | {memory} |",
             flush=True,
         )
 

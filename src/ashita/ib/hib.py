@@ -654,7 +654,9 @@ class _State:
         self.support[k] = None
         # Large maps (float32 logits) are stored in float32: half the memory, and their values
         # have float32 precision already; masses and joints are still summed in float64.
-        probs = np.empty((n_members, n_clusters), dtype=self._map_dtype(n_members, n_clusters))
+        probs: np.ndarray = np.empty(
+            (n_members, n_clusters), dtype=self._map_dtype(n_members, n_clusters)
+        )
         plogp = np.empty(n_members)
         best = np.empty(n_members, dtype=np.int64)
         step = max(8, _BLOCK_ELEMS // max(n_clusters, 1))
@@ -752,7 +754,7 @@ class _State:
         # The map's entries go straight into buffers sized from the expected count (grown if
         # short): no list of blocks to concatenate, i.e. no second copy of the map at its peak.
         store = self._map_dtype(n_members, n_clusters)
-        data = np.empty(int(expected * 1.2) + 1024, dtype=store)
+        data: np.ndarray = np.empty(int(expected * 1.2) + 1024, dtype=store)
         indices = np.empty(data.shape[0], dtype=np.int32)
         done = nnz = 0
         for rows, candidates in blocks:
