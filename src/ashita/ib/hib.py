@@ -114,10 +114,12 @@ class HIBConfig:
     checked against the strict solution in `benchmarks/hib_scaling.py`), 1e-12 (copies up to
     rounding: results do not change) under the strict rule."""
     precision: Precision = Precision.AUTO
-    """Precision of the update's logits and their exp() (maps, masses and conditionals are always
-    float64). In float32, entries below exp(-80) of their row's largest are exactly 0 (in float64
-    they would be < 2e-35 of it). auto: float32 under the settled rule, float64 under the strict
-    one; the benchmark reports the fraction of points assigned as in the strict float64 solution."""
+    """Precision of the update's logits and their exp() (masses, joints and conditionals are always
+    float64; maps are float64 too, except that under float32 logits a map of at least
+    FLOAT32_MIN_ELEMS entries stores its values in float32). In float32, entries below exp(-80) of
+    their row's largest are exactly 0 (in float64 they would be < 2e-35 of it). auto: float32 under
+    the settled rule, float64 under the strict one; the benchmark reports the fraction of points
+    assigned as in the strict float64 solution."""
     stop_when_not_decreasing: bool = False
     """Stop at the first iteration (after min_iters) whose objective did not fall by tol: the
     paper's rule C_tau - C_tau+1 < tol read literally. With the paper's KL direction the objective
