@@ -504,6 +504,57 @@ def test_float32_maps_meet_float64_operands_in_float64_blocks(monkeypatch):
     )
 
 
+def test_start_merge_merges_copies_with_the_identity_levels_above(monkeypatch):
+    import ashita.ib.hib as hib
+
+    relevance, chain = realistic_problem(n=40, seed=1)
+    relevance = np.repeat(relevance, 3, axis=0)  # every primitive three times: exact copies
+    p_x = np.full(120, 1 / 120)
+    levels = hib.chain_relevance(relevance, chain)
+    monkeypatch.setattr(hib, "START_MERGE_MIN_ELEMS", 0)
+    state = hib._State(levels, chain, p_x, 10.0, KLDirection.PAPER, np.float32)
+    state.compact(1, 0.0)
+    # Level 1's copies and the clusters they map to above, merged as columns: identities remain.
+    assert [state.mass[k].shape[0] for k in (1, 2, 3)] == [40, 40, 40]
+    assert state.maps[2] is None and state.maps[3] is None  # (maps[1]: rewritten by update(1))
+    for k in (1, 2, 3):
+        np.testing.assert_array_equal(state.group[k], np.repeat(np.arange(40), 3))
+        np.testing.assert_allclose(state.share[k], 1 / 3)
+        np.testing.assert_allclose(state.mass[k], 1 / 40)
+        np.testing.assert_allclose(state.q[k], levels[k - 1][::3], atol=1e-15)
+    # Small problems and the strict rule (float64) keep the old start: nothing merged.
+    for size, dtype in ((120 * 120 + 1, np.float32), (0, np.float64)):
+        monkeypatch.setattr(hib, "START_MERGE_MIN_ELEMS", size)
+        state = hib._State(levels, chain, p_x, 10.0, KLDirection.PAPER, dtype)
+        state.compact(1, 0.0)
+        assert state.mass[1].shape[0] == 120
+
+
+@pytest.mark.parametrize("seed", [0, 3])  # (with exact copies only, seeds 1-2 run to max_iters)
+def test_start_merge_keeps_the_solution(monkeypatch, seed):
+    import ashita.ib.hib as hib
+
+    relevance, chain = realistic_problem(n=60, seed=seed)
+    copies = np.repeat(relevance, 2, axis=0)
+    monkeypatch.setattr(hib, "START_MERGE_MIN_ELEMS", 1 << 62)
+    exact_later = solve_hib(copies, chain, config=HIBConfig(beta=10, merge_tol=0.0))
+    later = solve_hib(relevance, chain, config=HIBConfig(beta=10))
+    monkeypatch.setattr(hib, "START_MERGE_MIN_ELEMS", 0)
+    # Exact copies only: merged at the start instead of one iteration later, the same solution
+    # (float32 logits: sums in another order round differently; masses within 1e-5, the
+    # objective within the settle tolerance).
+    exact_early = solve_hib(copies, chain, config=HIBConfig(beta=10, merge_tol=0.0))
+    assert exact_early.converged and exact_early.iterations == exact_later.iterations
+    for a, b in zip(exact_early.levels, exact_later.levels, strict=True):
+        np.testing.assert_array_equal(a.assignment, b.assignment)
+        np.testing.assert_allclose(a.p_s, b.p_s, atol=1e-5, rtol=0)
+    np.testing.assert_allclose(exact_early.objective, exact_later.objective, atol=1e-4, rtol=0)
+    # Near-copies (merge_tol 1e-4, the default): the partitions.
+    early = solve_hib(relevance, chain, config=HIBConfig(beta=10))
+    assert early.converged
+    assert partition_agreement(composed_labels(early), composed_labels(later)) >= 0.99
+
+
 def test_candidate_restricted_updates_keep_the_partitions(monkeypatch):
     import ashita.ib.hib as hib
 
