@@ -8,8 +8,15 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ashita.data import Item, Subtask, Task, TaskHierarchy
-from ashita.hierarchy.refine import RefineConfig, refine_hierarchy, suggest_items
+from ashita.data import Grounding, Item, Subtask, Task, TaskHierarchy
+from ashita.hierarchy.refine import (
+    RefineConfig,
+    Refinement,
+    far_subtasks,
+    leave_out_far_subtasks,
+    refine_hierarchy,
+    suggest_items,
+)
 from ashita.hierarchy.scene_update import scene_hierarchy_update
 from ashita.hierarchy.spatial import apply_groundings, item_spatial_priors
 from ashita.hierarchy.wordbank import WordBank
@@ -91,6 +98,44 @@ def test_refinement_adds_items_above_r_s_and_new_subtasks_above_r_t():
     only_items = refine_hierarchy(hierarchy, suggestions, llm, RefineConfig(new_subtasks=False))
     assert not only_items.added_subtasks
     assert all(q.name == "score_items" for q in llm.asked)
+
+
+def _placed(task_id, points):
+    """A task with one subtask per (x, y, z) point, each with one item grounded there."""
+    subs = tuple(
+        Subtask(
+            f"{task_id}.s{k}",
+            f"step {k}",
+            (Item(f"{task_id}.s{k}.i0", "cup", Grounding(p, (0.1,) * 3, 0.1, 0.9)),),
+        )
+        for k, p in enumerate(points)
+    )
+    return Task(task_id, "a task", subs)
+
+
+def test_a_subtask_grounded_far_from_the_rest_of_its_task_is_left_out():
+    near = [(0.0, 0.0, 0.5), (1.0, 0.0, 0.5), (0.0, 1.5, 0.5)]
+    grounded = TaskHierarchy(
+        tasks=(
+            _placed("a", [*near, (6.0, 4.0, 0.5)]),  # nearest other step (1, 0): 6.40 m
+            _placed("b", [*near, (1.0, 5.0, 0.4), (1.0, 2.0, 9.0)]),  # height does not count
+            _placed("c", [(0.0, 0.0, 0.5), (9.0, 0.0, 0.5), (0.0, 9.0, 0.5)]),  # all spread out
+            _placed("d", [(0.0, 0.0, 0.5), (20.0, 0.0, 0.5)]),  # two steps: nothing to judge
+        )
+    )
+    far = far_subtasks(grounded, 5.0)
+    assert far == {"a.s3": pytest.approx(np.hypot(5.0, 4.0), abs=1e-3)}
+    assert set(far_subtasks(grounded, 2.9)) == {"a.s3", "b.s3"}  # b.s3: 3.0 m from (1, 2)
+    assert far_subtasks(grounded, 0.0) == {}  # 0 keeps every subtask
+    refinement = Refinement(grounded.ungrounded(), (), (), {})
+    kept = leave_out_far_subtasks(refinement, grounded, RefineConfig(far_subtask_distance=5.0))
+    assert kept.changed and [r[0] for r in kept.removed_subtasks] == ["a.s3"]
+    assert [s.id for s in kept.hierarchy.tasks[0].subtasks] == ["a.s0", "a.s1", "a.s2"]
+    assert [len(t.subtasks) for t in kept.hierarchy.tasks] == [3, 5, 3, 2]
+    off = RefineConfig(far_subtask_distance=0.0)
+    assert not leave_out_far_subtasks(refinement, grounded, off).changed
+    with pytest.raises(Exception, match="far_subtask_distance"):
+        RefineConfig(far_subtask_distance=-1.0)
 
 
 def test_invalid_llm_answers_are_reported_not_dropped():

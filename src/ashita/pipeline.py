@@ -27,6 +27,7 @@ from ashita.hierarchy.refine import (
     Refinement,
     complete_items,
     initial_hierarchy,
+    leave_out_far_subtasks,
     offer_substitutes,
     refine_hierarchy,
     suggest_items,
@@ -98,6 +99,9 @@ class IterationLog:
     hib_iterations: int
     hib_converged: bool
     kept_primitives: int
+    removed_subtasks: tuple[tuple[str, str, float], ...] = ()
+    """Subtasks refinement left out as grounded far from the rest of their task (id,
+    description, metres)."""
 
     def to_json(self) -> dict[str, Any]:
         return _jsonable(asdict(self))
@@ -157,7 +161,7 @@ def _run_pipeline(
             hierarchy = bind_back_references(hierarchy)
     refine_config = config.refine
     if mode is Mode.GROUNDING:
-        refine_config = replace(refine_config, new_subtasks=False)
+        refine_config = replace(refine_config, new_subtasks=False, far_subtask_distance=0.0)
     scene_config = config.scene
     context = scene_config.context
     if (
@@ -215,6 +219,7 @@ def _run_pipeline(
                 scene.pruned_by_subtask, prims, wordbank, current, refine_config
             )
             refinement = refine_hierarchy(current, suggestions, llm, refine_config)
+            refinement = leave_out_far_subtasks(refinement, grounded, refine_config)
             if assessment is not None and assessment.absent:
                 refinement = offer_substitutes(
                     refinement, assessment.absent, prims, encoder, wordbank, llm, refine_config
@@ -228,8 +233,8 @@ def _run_pipeline(
             break  # neither the hierarchy nor the groundings changed: a fixed point
         previous_key = key
     else:
-        if log and (log[-1].added_items or log[-1].added_subtasks):
-            # The last refinement added entities: ground them so output and scene graph agree.
+        if log and (log[-1].added_items or log[-1].added_subtasks or log[-1].removed_subtasks):
+            # The last refinement changed the hierarchy: ground it so output and scene graph agree.
             if progress:
                 progress(config.iterations, config.iterations, "grounding what refinement added")
             scene, grounded = ground(current)
@@ -257,6 +262,7 @@ def _log_entry(
         hib_iterations=scene.bottom_up.iterations,
         hib_converged=scene.bottom_up.converged,
         kept_primitives=int(scene.bottom_up.kept_rows.shape[0]),
+        removed_subtasks=refinement.removed_subtasks if refinement else (),
     )
 
 

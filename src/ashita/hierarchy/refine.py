@@ -38,6 +38,12 @@ class RefineConfig:
     above r_s for the subtask."""
     substitute_similarity: float = 0.6
     """Least text cosine between an absent item's name and a substitute's."""
+    far_subtask_distance: float = 5.0
+    """Metres (floor plane). A subtask whose grounded items all lie farther than this from every
+    grounded item of the task's other subtasks, in a task with at least two other grounded
+    subtasks, is left out: the task takes place elsewhere, so the step either acts on the wrong
+    instance or does not belong to the task in this scene (`far_subtasks`). 0 keeps every subtask.
+    Task-analysis mode only: given steps are never left out."""
 
     def __post_init__(self) -> None:
         checks.unit_interval("item_threshold", self.item_threshold)
@@ -45,6 +51,7 @@ class RefineConfig:
         checks.integer("words_per_primitive", self.words_per_primitive, 1, 1000)
         checks.integer("max_suggestions", self.max_suggestions, 0, 10_000)
         checks.unit_interval("substitute_similarity", self.substitute_similarity)
+        checks.finite("far_subtask_distance", self.far_subtask_distance, low=0.0)
 
 
 @dataclass(frozen=True)
@@ -55,10 +62,67 @@ class Refinement:
     added_items: tuple[tuple[str, str], ...]  # (subtask id, item name)
     added_subtasks: tuple[tuple[str, str, tuple[str, ...]], ...]  # (task id, description, items)
     suggestions: dict[str, tuple[str, ...]]  # subtask id -> suggested names
+    removed_subtasks: tuple[tuple[str, str, float], ...] = ()
+    """(subtask id, description, metres to the task's nearest other grounded subtask): left out as
+    grounded far from the rest of their task (`far_subtasks`)."""
 
     @property
     def changed(self) -> bool:
-        return bool(self.added_items or self.added_subtasks)
+        return bool(self.added_items or self.added_subtasks or self.removed_subtasks)
+
+
+def far_subtasks(grounded: TaskHierarchy, distance: float) -> dict[str, float]:
+    """Subtasks of `grounded` that lie far from the rest of their task: subtask id -> the distance
+    (metres, floor plane) from its grounded items to the nearest grounded item of another subtask.
+
+    A task's steps happen in one place (a room, a corner of it); a step grounded more than
+    `distance` from all the others acts on an instance elsewhere in the house (a cup in the kitchen
+    for a bathroom routine) or is not part of the task in this scene. Steps are judged only when at
+    least two of the task's grounded subtasks are not far, so that "the rest of the task" is itself
+    a place: a task whose steps are all spread out ("switch every light off") keeps them. Subtasks
+    without grounded items are never judged. Empty when `distance` is 0.
+    """
+    far: dict[str, float] = {}
+    if distance <= 0:
+        return far
+    for task in grounded.tasks:
+        points = [
+            np.array([i.grounding.center[:2] for i in sub.items if i.grounding is not None])
+            for sub in task.subtasks
+        ]
+        placed = [k for k, p in enumerate(points) if len(p)]
+        if len(placed) < 3:
+            continue
+        nearest = {}
+        for k in placed:
+            others = np.concatenate([points[j] for j in placed if j != k])
+            gaps = np.linalg.norm(points[k][:, None, :] - others[None, :, :], axis=-1)
+            nearest[k] = float(gaps.min())
+        if sum(d <= distance for d in nearest.values()) < 2:
+            continue
+        far.update((task.subtasks[k].id, round(d, 3)) for k, d in nearest.items() if d > distance)
+    return far
+
+
+def leave_out_far_subtasks(
+    refinement: Refinement, grounded: TaskHierarchy, config: RefineConfig
+) -> Refinement:
+    """`refinement` without the subtasks `far_subtasks` finds in `grounded` (its hierarchy's
+    subtasks keep their ids, so the grounded ones are found by id)."""
+    far = far_subtasks(grounded, config.far_subtask_distance)
+    if not far:
+        return refinement
+    tasks = []
+    removed = []
+    for task in refinement.hierarchy.tasks:
+        kept = tuple(s for s in task.subtasks if s.id not in far)
+        removed.extend((s.id, s.description, far[s.id]) for s in task.subtasks if s.id in far)
+        tasks.append(replace(task, subtasks=kept))
+    return replace(
+        refinement,
+        hierarchy=TaskHierarchy(tasks=tuple(tasks)),
+        removed_subtasks=refinement.removed_subtasks + tuple(removed),
+    )
 
 
 def suggest_items(

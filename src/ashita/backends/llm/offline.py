@@ -489,7 +489,8 @@ class OfflineReasoner:
                     break
             chosen.append(a)
         if not chosen and scene:
-            top = decomposed()[:1]
+            # The object most relevant to the task, however weakly (as the last resort below).
+            top = decomposed()[:1] or self.decompose(task, scene, min_relevance=-np.inf)[:1]
             chosen = (
                 self._agreeing_activity(scene, order, scores, top[0]["items"][0]) if top else []
             )
