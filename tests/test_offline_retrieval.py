@@ -160,3 +160,11 @@ def test_switching_a_light_names_the_lamp_not_a_switch(reasoner):
     assert items("turn off the light in the hall") == ["lamp"]
     assert items("flip the light switch") == ["light switch"]  # the switch itself, when named
     assert "lamp" in items("put the lamp on the desk")
+
+
+def test_words_that_only_pick_a_room_do_not_match_tasks():
+    from ashita.backends.llm.offline import _match_words
+
+    assert _match_words("tidy the guest room") == _match_words("tidy")
+    assert _match_words("clean the main bathroom") == _match_words("clean the bathroom")
+    assert "bathroom" in " ".join(_match_words("clean the bathroom"))  # a room name stays

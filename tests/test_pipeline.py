@@ -193,3 +193,28 @@ def test_ablation_switches_change_the_loop(encoder, llm):
     assert all(not e.added_items and not e.added_subtasks for e in no_refine.log)
     assert no_refine.hierarchy.structure() == dinner_and_bathroom().structure()
     assert full.config.refinement and not no_refine.config.refinement
+
+
+def test_refinement_does_not_add_what_a_subtask_already_holds():
+    hierarchy = TaskHierarchy(
+        tasks=(
+            Task(
+                "t",
+                "tidy up after dinner",
+                (
+                    Subtask("t.s0", "push the chairs back", (Item("t.s0.i0", "dining chair"),)),
+                    Subtask("t.s1", "switch off the light", (Item("t.s1.i0", "ceiling lamp"),)),
+                ),
+            ),
+        )
+    )
+    suggestions = {"t.s0": ("chair", "napkin"), "t.s1": ("lamp",)}
+
+    def scores(fields):
+        return json.dumps({"scores": {item: 0.95 for item in fields["items"]}})
+
+    llm = ScriptedLLM({"score_items": scores})
+    refined = refine_hierarchy(hierarchy, suggestions, llm, RefineConfig(new_subtasks=False))
+    # "chair" and "lamp" name what the subtasks hold (a dining chair, a ceiling lamp): not added.
+    assert refined.added_items == (("t.s0", "napkin"),)
+    assert [q.fields["items"] for q in llm.asked] == [["napkin"]]

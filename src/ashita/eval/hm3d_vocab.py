@@ -86,7 +86,6 @@ HM3D_SYNONYMS: dict[str, str] = {
     "tv": "television",
     "led tv": "television",
     "wall tv": "television",
-    "couch": "sofa",
     "fridge": "refrigerator",
     "easy chair": "armchair",
     "bar chair": "bar stool",

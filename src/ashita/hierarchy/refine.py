@@ -38,7 +38,7 @@ class RefineConfig:
     above r_s for the subtask."""
     substitute_similarity: float = 0.6
     """Least text cosine between an absent item's name and a substitute's."""
-    far_subtask_distance: float = 5.0
+    far_subtask_distance: float = 4.0
     """Metres (floor plane). A subtask whose grounded items all lie farther than this from every
     grounded item of the task's other subtasks, in a task with at least two other grounded
     subtasks, is left out: the task takes place elsewhere, so the step either acts on the wrong
@@ -166,7 +166,7 @@ def refine_hierarchy(
         leftovers: list[str] = []
         subtasks = []
         for sub in task.subtasks:
-            names = suggestions.get(sub.id, ())
+            names = tuple(n for n in suggestions.get(sub.id, ()) if not _kind_held(n, sub.items))
             scores = ask_llm.score_items(llm, names, sub.description) if names else {}
             accepted = [n for n in names if scores.get(n, 0.0) > config.item_threshold]
             leftovers.extend(n for n in names if n not in accepted and n not in leftovers)
@@ -200,6 +200,15 @@ def refine_hierarchy(
         added_subtasks=tuple(added_subtasks),
         suggestions=suggestions,
     )
+
+
+def _kind_held(name: str, items: Sequence[Item]) -> bool:
+    """Whether an item of `items` already is a `name` ("chair" for a subtask with a "dining chair",
+    "lamp" with a "ceiling lamp"): a suggestion that names what the subtask holds adds nothing."""
+    from ashita.text.kinds import is_a, kind_of
+
+    kind = kind_of(name)
+    return kind is not None and any(kind_of(i.name) == kind or is_a(i.name, kind) for i in items)
 
 
 def initial_hierarchy(

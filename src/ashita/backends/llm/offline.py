@@ -39,7 +39,7 @@ from ashita.backends.embedding import DEFAULT_ENCODER, TextEncoder, make_encoder
 from ashita.backends.llm.base import Query
 from ashita.backends.llm.knowledge import Knowledge, KnownSubtask, load_knowledge
 from ashita.errors import BackendError, ConfigError
-from ashita.text.vocab import STOP_WORDS, normalise_words, strip_location
+from ashita.text.vocab import ROOM_MODIFIERS, STOP_WORDS, normalise_words, strip_location
 from ashita.text.vocab import content_words as _content
 from ashita.text.vocab import stem as _stem
 from ashita.text.vocab import stemmed_words as _words
@@ -84,7 +84,7 @@ class OfflineConfig:
     """A derived activity none of whose items is an everyday name loses this share of its match."""
     retrieve: int = 3
     """initial_hierarchy considers the this many best-matching activities (merging those that fit)."""
-    fit_threshold: float = 0.55
+    fit_threshold: float = 0.65
     """An activity whose match to the task is below this does not fit it: the hierarchy is then
     built from the task's own words and the scene's objects (`decompose`)."""
     agree_threshold: float = 0.45
@@ -152,6 +152,17 @@ def _dice(query: frozenset[str], targets: Sequence[frozenset[str]]) -> np.ndarra
 _NOT_AN_OBJECT = frozenset("set watch match drink work lock collection".split())
 """Words that name an object kind but in task texts are mostly verbs or senses of no object ("set up
 the room" is no television set, "watch the match" no wristwatch)."""
+
+
+_PLACE_WORDS = frozenset({_stem("room"), *(_stem(w) for w in ROOM_MODIFIERS)})
+"""Words that say which room, not what is done ("the guest room", "the main bathroom"): left out of
+the word overlap of a text match, so that "tidy the dining room" does not match "tidy your room"
+for sharing "room" (room names themselves stay: "clean the bathroom")."""
+
+
+def _match_words(text: str) -> frozenset[str]:
+    """Content words of `text` for a text match (`_match`): without `_PLACE_WORDS`."""
+    return _content(text) - _PLACE_WORDS
 
 
 def _verb_first(words: Sequence[str]) -> bool:
@@ -226,14 +237,14 @@ class OfflineReasoner:
             for text in activity.texts:
                 self._act_of_variant.append(a)
                 variant_texts.append(text)
-        self._variant_words = [_content(t) for t in variant_texts]
+        self._variant_words = [_match_words(t) for t in variant_texts]
         self._variant_emb = self._encode(variant_texts)
         self._act_of_variant_arr = np.array(self._act_of_variant)
 
         self._subtasks: list[KnownSubtask] = kb.subtasks()
         act_index = {a.name: k for k, a in enumerate(self._activities)}
         self._act_of_subtask = np.array([act_index[s.activity] for s in self._subtasks])
-        self._subtask_words = [_content(s.description) for s in self._subtasks]
+        self._subtask_words = [_match_words(s.description) for s in self._subtasks]
         self._subtask_emb = self._encode([s.description for s in self._subtasks])
 
         self._names = kb.name_table()  # lower-case name/synonym -> canonical
@@ -275,7 +286,7 @@ class OfflineReasoner:
         text = strip_location(text)
         w = self.config.embedding_weight
         cosine = emb @ self._encode([text])[0]
-        return w * cosine + (1.0 - w) * _dice(_content(text), words)
+        return w * cosine + (1.0 - w) * _dice(_match_words(text), words)
 
     def activity_scores(self, text: str) -> np.ndarray:
         """(n_activities,) match of `text` to each activity (its names, or its best subtask)."""
@@ -474,7 +485,8 @@ class OfflineReasoner:
 
         chosen: list[int] = []
         for rank, a in enumerate(order):
-            if scores[a] < cfg.fit_threshold:
+            # The best activity must fit; the others join by their share of its match (below).
+            if scores[a] < (cfg.fit_threshold if rank == 0 else cfg.agree_threshold):
                 break
             if rank > 0 and scores[a] < cfg.merge_ratio * best and len(chosen) > 0:
                 # Not a close match: only when the closer ones leave too few possible steps.
