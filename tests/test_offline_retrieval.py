@@ -168,3 +168,15 @@ def test_words_that_only_pick_a_room_do_not_match_tasks():
     assert _match_words("tidy the guest room") == _match_words("tidy")
     assert _match_words("clean the main bathroom") == _match_words("clean the bathroom")
     assert "bathroom" in " ".join(_match_words("clean the bathroom"))  # a room name stays
+
+
+def test_objects_that_serve_the_activity_get_their_own_steps(reasoner):
+    from dataclasses import replace
+
+    scene = ["plate", "dining table", "sink", "trash can", "dishwasher", "sofa"]
+    targets = [s["items"][0] for s in reasoner.initial_steps("clear the table", scene)]
+    # The knowledge lists the dishwasher as serving "clear the table" (relevance 0.6) without a
+    # step of that activity on it; the sofa serves nothing there.
+    assert "dishwasher" in targets and "sofa" not in targets
+    off = OfflineReasoner(config=replace(reasoner.config, relevance_step=1.0))
+    assert "dishwasher" not in [s["items"][0] for s in off.initial_steps("clear the table", scene)]

@@ -106,6 +106,10 @@ class OfflineConfig:
     """Fewer fitting steps than this: further retrieved activities, then `decompose`, add more."""
     decompose_min_relevance: float = 0.4
     """Least relevance of a scene object to the task for `decompose` to make a step of it."""
+    relevance_step: float = 0.6
+    """With the scene's objects given, an object the knowledge lists as serving a chosen activity
+    at least this much (its `relevance` table: the cup for making coffee) gets a step of its own
+    when the budget allows. 1.0 turns this off."""
 
     def __post_init__(self) -> None:
         for name in ("embedding_weight", "subtask_to_activity", "merge_ratio", "tie_margin",
@@ -116,7 +120,7 @@ class OfflineConfig:
         checks.integer("quick_subtasks", self.quick_subtasks, 1, 1000)
         for name in ("derived_weight", "narrow_penalty", "fit_threshold", "agree_threshold",
                      "scene_name_similarity",
-                     "fill_relevance", "decompose_min_relevance"):  # fmt: skip
+                     "fill_relevance", "decompose_min_relevance", "relevance_step"):  # fmt: skip
             checks.unit_interval(name, getattr(self, name))
         checks.integer("retrieve", self.retrieve, 1, 1000)
         checks.integer("support_items", self.support_items, 0, 1000)
@@ -515,6 +519,11 @@ class OfflineReasoner:
                 step = self._fit_step(sub, scene)
                 if step is not None and add(step):
                     taken += 1
+        if chosen and scene and len(steps) < limit:
+            for step in self._serving_steps(task, chosen, scene, scores):
+                if len(steps) >= limit:
+                    break
+                add(step)
         missing = [] if chosen or not scene else self._missing_named(task, scene, scores)
         for step in missing:
             add(step)
@@ -609,6 +618,51 @@ class OfflineReasoner:
                 description = re.sub(rf"\b{re.escape(item)}\b", shown, description)
         return {"description": description, "items": items, "activity": sub.activity}
 
+    def _describe(
+        self, name: str, scene: Sequence[str] | None, scores: np.ndarray, step_fit: np.ndarray
+    ) -> str:
+        """A step acting on the object `name`: the known step on its item that fits the task best
+        (`scores`: activity matches, `step_fit`: subtask matches), its object renamed; "use the X"
+        when none reads true in the scene."""
+        item = self.resolve_item(name)
+        candidates = self._steps_on.get(item, []) if item is not None else []
+        if scene is not None:
+            # Only a known step whose other items the scene holds reads true in it.
+            candidates = [
+                j
+                for j in candidates
+                if all(self.scene_name(i, scene) is not None for i in self._subtasks[j].items[1:])
+            ]
+        if not candidates:
+            return f"use the {_readable(name)}"
+        fit = [
+            float(scores[self._act_of_subtask[j]]) + 0.3 * float(step_fit[j]) for j in candidates
+        ]
+        sub = self._subtasks[candidates[int(np.argmax(fit))]]
+        return re.sub(rf"\b{re.escape(sub.items[0])}\b", _readable(name), sub.description)
+
+    def _serving_steps(
+        self, task: str, chosen: Sequence[int], scene: Sequence[str], scores: np.ndarray
+    ) -> list[dict]:
+        """Steps on the scene's objects that serve a chosen activity without being in one of its
+        subtasks (the knowledge's `relevance`, at least `relevance_step`): the cup for making
+        coffee, the trash can for clearing the table. Strongest first."""
+        cfg = self.config
+        names = {self._activities[a].name for a in chosen}
+        ranked = sorted(
+            (-max(w.get(n, 0.0) for n in names), item)
+            for item, w in self.knowledge.relevance.items()
+            if max((w.get(n, 0.0) for n in names), default=0.0) >= cfg.relevance_step
+        )
+        step_fit = self.subtask_scores(task)
+        steps = []
+        for _, item in ranked:
+            name = self.scene_name(item, scene)
+            if name is not None:
+                description = self._describe(name, scene, scores, step_fit)
+                steps.append({"description": description, "items": [name], "activity": ""})
+        return steps
+
     def decompose(
         self, task: str, scene: Sequence[str] | None = None, min_relevance: float | None = None
     ) -> list[dict]:
@@ -669,28 +723,7 @@ class OfflineReasoner:
             if relevance[k] < least:
                 break
             name = pool[k]
-            item = self.resolve_item(name)
-            description = f"use the {_readable(name)}"
-            candidates = self._steps_on.get(item, []) if item is not None else []
-            if scene is not None:
-                # Only a known step whose other items the scene holds reads true in it.
-                candidates = [
-                    j
-                    for j in candidates
-                    if all(
-                        self.scene_name(i, scene) is not None for i in self._subtasks[j].items[1:]
-                    )
-                ]
-            if candidates:
-                fit = [
-                    float(scores[self._act_of_subtask[j]]) + 0.3 * float(step_fit[j])
-                    for j in candidates
-                ]
-                j = candidates[int(np.argmax(fit))]
-                sub = self._subtasks[j]
-                description = re.sub(
-                    rf"\b{re.escape(sub.items[0])}\b", _readable(name), sub.description
-                )
+            description = self._describe(name, scene, scores, step_fit)
             steps.append(
                 {
                     "description": description,
