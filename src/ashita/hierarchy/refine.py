@@ -113,7 +113,7 @@ def leave_out_far_subtasks(
     if not far:
         return refinement
     tasks = []
-    removed = []
+    removed: list[tuple[str, str, float]] = []
     for task in refinement.hierarchy.tasks:
         kept = tuple(s for s in task.subtasks if s.id not in far)
         removed.extend((s.id, s.description, far[s.id]) for s in task.subtasks if s.id in far)
