@@ -619,13 +619,22 @@ class OfflineReasoner:
         return {"description": description, "items": items, "activity": sub.activity}
 
     def _describe(
-        self, name: str, scene: Sequence[str] | None, scores: np.ndarray, step_fit: np.ndarray
+        self,
+        name: str,
+        scene: Sequence[str] | None,
+        scores: np.ndarray,
+        step_fit: np.ndarray,
+        least: float = -np.inf,
     ) -> str:
         """A step acting on the object `name`: the known step on its item that fits the task best
         (`scores`: activity matches, `step_fit`: subtask matches), its object renamed; "use the X"
-        when none reads true in the scene."""
+        when none reads true in the scene or none's activity matches the task at least `least`."""
         item = self.resolve_item(name)
-        candidates = self._steps_on.get(item, []) if item is not None else []
+        candidates = [
+            j
+            for j in (self._steps_on.get(item, []) if item is not None else [])
+            if scores[self._act_of_subtask[j]] >= least
+        ]
         if scene is not None:
             # Only a known step whose other items the scene holds reads true in it.
             candidates = [
@@ -659,7 +668,9 @@ class OfflineReasoner:
         for _, item in ranked:
             name = self.scene_name(item, scene)
             if name is not None:
-                description = self._describe(name, scene, scores, step_fit)
+                # Only a step of an activity that matches the task reads right here (not "wash
+                # your face at the sink" for tidying the kitchen).
+                description = self._describe(name, scene, scores, step_fit, cfg.agree_threshold)
                 steps.append({"description": description, "items": [name], "activity": ""})
         return steps
 
