@@ -448,12 +448,13 @@ class OfflineReasoner:
     def initial_steps(self, task: str, scene: Sequence[str] | None = None) -> list[dict]:
         """Steps {"description", "items" (target first), "activity"} for `task`.
 
-        The `retrieve` best activities are read in order of match; an activity joins when it fits
-        (match >= `fit_threshold` and >= `merge_ratio` of the best), and adds the steps whose target
-        is not yet acted on. With `scene` (names of objects the scene holds), items are renamed to
+        The `retrieve` best activities are read in order of match; the best joins when it fits
+        (match >= `fit_threshold`), another when its match is >= `merge_ratio` of the best (and >=
+        `agree_threshold`), each adding the steps whose target is not yet acted on. With `scene` (names of objects the scene holds), items are renamed to
         the scene's names for their kinds, a step whose target the scene lacks is left out and so
-        is a supporting item it lacks. When no activity fits, or none of the fitting steps is
-        possible in the scene, the steps come from `decompose`.
+        is a supporting item it lacks; objects the knowledge lists as serving a chosen activity
+        get steps of their own (`relevance_step`). When no activity fits, or none of the fitting
+        steps is possible in the scene, the steps come from `decompose`.
         """
         self._build()
         cfg = self.config
@@ -655,8 +656,11 @@ class OfflineReasoner:
     ) -> list[dict]:
         """Steps on the scene's objects that serve a chosen activity without being in one of its
         subtasks (the knowledge's `relevance`, at least `relevance_step`): the cup for making
-        coffee, the trash can for clearing the table. Strongest first."""
+        coffee, the trash can for clearing the table. Strongest first; none when `relevance_step`
+        is 1.0."""
         cfg = self.config
+        if cfg.relevance_step >= 1.0:
+            return []
         names = {self._activities[a].name for a in chosen}
         ranked = sorted(
             (-max(w.get(n, 0.0) for n in names), item)
