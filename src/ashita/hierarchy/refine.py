@@ -40,10 +40,10 @@ class RefineConfig:
     """Least text cosine between an absent item's name and a substitute's."""
     far_subtask_distance: float = 4.0
     """Metres (floor plane). A subtask whose grounded items all lie farther than this from every
-    grounded item of the task's other subtasks, in a task with at least two other grounded
-    subtasks, is left out: the task takes place elsewhere, so the step either acts on the wrong
-    instance or does not belong to the task in this scene (`far_subtasks`). 0 keeps every subtask.
-    Task-analysis mode only: given steps are never left out."""
+    grounded item of the task's other subtasks is left out, when at least two of the task's
+    grounded subtasks are not far: the task takes place elsewhere, so the step either acts on the
+    wrong instance or does not belong to the task in this scene (`far_subtasks`). 0 keeps every
+    subtask. Task-analysis mode only: given steps are never left out."""
 
     def __post_init__(self) -> None:
         checks.unit_interval("item_threshold", self.item_threshold)
