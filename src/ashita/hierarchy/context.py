@@ -258,14 +258,13 @@ def choose_instances(
         return picks, float(sum(score[k] for score, k in zip(scores, picks, strict=True)))
 
     centres = np.concatenate(positions, axis=0)
-    best_picks, best_total = best_given(centres[0])
-    first = True
+    best_picks: list[int] | None = None
+    best_total = -np.inf
     for block_picks, totals in _scan_centres(unary, positions, config, groups, centres):
         for c, total in enumerate(totals.tolist()):
-            if first:  # the first centre's, as best_given(centres[0]) above
-                first = False
-            elif total > best_total + 1e-12:
+            if best_picks is None or total > best_total + 1e-12:
                 best_picks, best_total = block_picks[:, c].tolist(), total
+    assert best_picks is not None  # every item has at least one instance, so one centre
     for _ in range(config.refine_steps):
         centre = np.mean([positions[i][k] for i, k in enumerate(best_picks)], axis=0)
         picks, total = best_given(centre)

@@ -472,6 +472,13 @@ class OfflineReasoner:
                 decomposition.append(self.decompose(task, scene))
             return decomposition[0]
 
+        most_relevant: list[list[dict]] = []  # the one object most relevant, however weakly
+
+        def most_relevant_step() -> list[dict]:
+            if not most_relevant:
+                most_relevant.append(self.decompose(task, scene, min_relevance=-np.inf)[:1])
+            return most_relevant[0]
+
         def add(step: dict) -> bool:
             target = step["items"][0]
             if target in seen_targets and step["description"] not in seen_texts:
@@ -507,7 +514,7 @@ class OfflineReasoner:
             chosen.append(a)
         if not chosen and scene:
             # The object most relevant to the task, however weakly (as the last resort below).
-            top = decomposed()[:1] or self.decompose(task, scene, min_relevance=-np.inf)[:1]
+            top = decomposed()[:1] or most_relevant_step()
             chosen = (
                 self._agreeing_activity(scene, order, scores, top[0]["items"][0]) if top else []
             )
@@ -542,7 +549,7 @@ class OfflineReasoner:
                 add(step)
         if not steps and scene:
             # Nothing known fits the scene: the scene object most relevant to the task.
-            steps = self.decompose(task, scene, min_relevance=-np.inf)[:1]
+            steps = list(most_relevant_step())
         if not steps:
             # No scene given: the best activity as known.
             for sub in self._activities[order[0]].subtasks:
@@ -564,19 +571,8 @@ class OfflineReasoner:
         for item in self.mentioned_items(task):
             if self.scene_name(item, scene) is not None:
                 continue
-            description = f"use the {_readable(item)}"
             # A known step on it reads right only when its activity matches the task.
-            known = [
-                j
-                for j in self._steps_on.get(item, [])
-                if scores[self._act_of_subtask[j]] >= self.config.agree_threshold
-            ]
-            if known:
-                j = max(
-                    known,
-                    key=lambda j: float(scores[self._act_of_subtask[j]]) + 0.3 * float(fit[j]),
-                )
-                description = self._subtasks[j].description
+            description = self._describe(item, None, scores, fit, self.config.agree_threshold)
             steps.append({"description": description, "items": [item], "activity": ""})
         return steps
 
@@ -662,11 +658,10 @@ class OfflineReasoner:
         if cfg.relevance_step >= 1.0:
             return []
         names = {self._activities[a].name for a in chosen}
-        ranked = sorted(
-            (-max(w.get(n, 0.0) for n in names), item)
-            for item, w in self.knowledge.relevance.items()
-            if max((w.get(n, 0.0) for n in names), default=0.0) >= cfg.relevance_step
-        )
+        weight = {
+            item: max(w.get(n, 0.0) for n in names) for item, w in self.knowledge.relevance.items()
+        }
+        ranked = sorted((-w, item) for item, w in weight.items() if w >= cfg.relevance_step)
         step_fit = self.subtask_scores(task)
         steps = []
         for _, item in ranked:
