@@ -436,6 +436,19 @@ def test_settle_settings_are_checked():
 # --- sparse maps (float32 logits, large problems) -----------------------------------------------
 
 
+def _spy(monkeypatch, owner, name, record):
+    """Wrap `owner.name` so that `record(self, result, *args)` sees every call (the paths these
+    tests compare must really run, not quietly fall back to the dense baseline)."""
+    original = getattr(owner, name)
+
+    def wrapped(self, *args, **kwargs):
+        result = original(self, *args, **kwargs)
+        record(self, result, *args)
+        return result
+
+    monkeypatch.setattr(owner, name, wrapped)
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_sparse_maps_give_the_dense_float32_solution(monkeypatch, seed):
     import ashita.ib.hib as hib
@@ -445,7 +458,12 @@ def test_sparse_maps_give_the_dense_float32_solution(monkeypatch, seed):
     dense = solve_hib(relevance, chain, config=HIBConfig(beta=10))
     monkeypatch.setattr(hib, "SPARSE_MIN_ELEMS", 0)  # every map sparse, every update full
     monkeypatch.setattr(hib, "DENSE_FRACTION", 1.0)
+    sparse_updates = []
+    _spy(
+        monkeypatch, hib._State, "_update_sparse", lambda st, made, *a: sparse_updates.append(made)
+    )
     default_floor = solve_hib(relevance, chain, config=HIBConfig(beta=10))
+    assert any(sparse_updates)  # the sparse path ran
     # With the dense update's floor (exp(-80)) the sparse map holds exactly its nonzeros: the
     # same entries, summed in another order, so equal up to rounding, same partitions.
     monkeypatch.setattr(hib, "_SPARSE_LOGIT_FLOOR", hib._LOGIT_FLOOR_32)
@@ -465,11 +483,15 @@ def test_float32_map_values_keep_the_float64_solution(monkeypatch, seed):
     relevance, chain = realistic_problem(n=150, seed=seed)
     wide = solve_hib(relevance, chain, config=HIBConfig(beta=10))  # small maps: float64 values
     monkeypatch.setattr(hib, "FLOAT32_MIN_ELEMS", 0)
+    dtypes = []
+    _spy(monkeypatch, hib._State, "update", lambda st, _, k: dtypes.append(st.maps[k].dtype))
     for sparse_min in (1 << 62, 0):  # dense, then sparse float32 maps
         monkeypatch.setattr(hib, "SPARSE_MIN_ELEMS", sparse_min)
         monkeypatch.setattr(hib, "DENSE_FRACTION", 1.0)
+        dtypes.clear()
         narrow = solve_hib(relevance, chain, config=HIBConfig(beta=10))
         assert narrow.converged
+        assert np.dtype(np.float32) in dtypes  # maps were stored in float32
         for level in narrow.levels:  # outputs are float64, rows still distributions
             assert level.active_p_s_given_prev.dtype == np.float64
             np.testing.assert_allclose(level.p_s_given_prev.sum(axis=1), 1.0, atol=1e-6)
@@ -564,7 +586,10 @@ def test_candidate_restricted_updates_keep_the_partitions(monkeypatch):
     monkeypatch.setattr(hib, "DENSE_FRACTION", 1.0)
     monkeypatch.setattr(hib, "FULL_UPDATE_ELEMS", 150 * 60)  # the first iterations: candidates only
     monkeypatch.setattr(hib, "_CANDIDATE_ROWS", 16)
+    calls = []
+    _spy(monkeypatch, hib._Support, "candidates", lambda sup, out, *a: calls.append(out.size))
     restricted = solve_hib(relevance, chain, config=HIBConfig(beta=10))
+    assert calls  # updates were restricted to candidate clusters
     assert restricted.converged
     assert partition_agreement(composed_labels(restricted), composed_labels(dense)) >= 0.99
     for level in restricted.levels:

@@ -402,15 +402,9 @@ class KindCheck:
 
 def kind_relation(item: str, label: str) -> str:
     """ "same", "other" or "unknown" (see `KindCheck.relation`), through `ashita.text.kinds`."""
-    from ashita.hierarchy.absence import kinds_unrelated
-    from ashita.text import kinds
+    from ashita.hierarchy.absence import kinds_related, kinds_unrelated
 
-    if (
-        same_kind(item, label)
-        or head_related(item, label)
-        or kinds.is_a(item, label)
-        or kinds.is_a(label, item)
-    ):
+    if kinds_related(item, label):
         return "same"
     return "other" if kinds_unrelated(item, label) else "unknown"
 

@@ -193,7 +193,16 @@ def kinds_unrelated(item: str, name: str) -> bool:
 
     if kinds.kind_of(item) is None or kinds.kind_of(name) is None:
         return False
-    return not (
+    return not kinds_related(item, name)
+
+
+def kinds_related(item: str, name: str) -> bool:
+    """The same kind, a kind of one another at any depth (`is_a`, either way) or a compound
+    relation (`head_related`): "cup" and "mug", "table" and "coffee table", "furniture" and
+    "sofa"."""
+    from ashita.text import kinds
+
+    return (
         same_kind(item, name)
         or head_related(item, name)
         or kinds.is_a(item, name)

@@ -71,7 +71,7 @@ class NodeTable(Mapping[int, Node]):
 
     def top_level(self) -> int:
         """The highest level among the nodes (3 for items, subtasks, tasks; 0 without nodes)."""
-        return max((n.level for n in self._nodes.values()), default=0)
+        return top_level(self._nodes)
 
     def levels(self) -> range:
         """1, 2, ..., top_level()."""
@@ -165,7 +165,7 @@ def build_nodes(bu: BottomUp) -> NodeTable:
                         "level": level,
                         "label": int(np.argmax(view.p_t_given_s[cluster])),
                         "mass": float(view.p_s[cluster]),
-                        "p_t": view.p_t_given_s[cluster].copy(),
+                        "p_t": view.p_t_given_s[cluster],  # Node keeps a read-only copy
                         "children": [],
                         "parent": None,
                     }

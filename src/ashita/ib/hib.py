@@ -612,6 +612,11 @@ class _State:
         assert features is not None and offset is not None
         return features, offset
 
+    def _support_of(self, k: int, matrix: sparse.csr_matrix) -> _Support:
+        """The support of level k's sparse map `matrix`; level 1 orders its rows by the update's
+        argmax (`best`), the others by their first nonzero column."""
+        return _Support.of(matrix, self.best[k] if k == 1 else None)
+
     def update(self, k: int) -> None:
         """The H-IB update of p(s_k|s_{k-1}) with all else fixed.
 
@@ -621,17 +626,17 @@ class _State:
         """
         previous = self.maps[k]
         # Candidates of `_update_sparse`: the previous sparse map's support (relabelled by
-        # `compact`, or the map itself when compaction left the level as it was).
-        support = self.support[k]
-        self.support[k] = None
-        if support is None and previous is not None and sparse.issparse(previous):
-            if previous.shape[0] * previous.shape[1] > FULL_UPDATE_ELEMS:
-                support = _Support.of(previous, self.best[k] if k == 1 else None)
+        # `compact`, or the map itself when compaction left the level as it was), handed over
+        # through the state, which drops it once its candidate blocks are known (its indices are
+        # as large as the previous map's).
+        if (
+            self.support[k] is None
+            and previous is not None
+            and sparse.issparse(previous)
+            and previous.shape[0] * previous.shape[1] > FULL_UPDATE_ELEMS
+        ):
+            self.support[k] = self._support_of(k, previous)
         del previous  # (the support keeps only the sparse map's indices)
-        # Handed to `_update_sparse` through the state, which drops it once its candidate blocks
-        # are known (its indices are as large as the previous map's).
-        self.support[k] = support
-        del support
         self.maps[k] = None  # not read below; frees the old map before the new one is allocated
         features, offset = self.cluster_features(k)
         mass = self.mass[k]
@@ -742,10 +747,9 @@ class _State:
         if support is not None and n_members * n_clusters > FULL_UPDATE_ELEMS:
             order = np.argsort(support.renamed_lead, kind="stable")
             marks = np.zeros(n_clusters, dtype=bool)
-            n_old = support.n_old
             for start in range(0, n_members, _CANDIDATE_ROWS):
                 chunk = order[start : start + _CANDIDATE_ROWS]
-                blocks.append((chunk, support.candidates(chunk, marks, n_old)))
+                blocks.append((chunk, support.candidates(chunk, marks)))
             del support  # its indices are not needed any more: freed before the new map is built
         else:
             step = max(8, _BLOCK_ELEMS // max(n_clusters, 1))
@@ -895,7 +899,7 @@ class _State:
         ):
             known = self.support[k]
             if known is None:
-                known = _Support.of(previous, self.best[k] if k == 1 else None)
+                known = self._support_of(k, previous)
             self.support[k] = known.renamed(target)
         del previous  # its values are not needed: freed before the merges below allocate
         self.mass[k] = new_mass
@@ -923,7 +927,7 @@ class _State:
                 # copy of the map (masses themselves can be far below float32's range).
                 self.maps[k + 1] = merged.weighted_rows(above, within.astype(np.float32))
             else:
-                self.maps[k + 1] = _scale_rows(merged.weighted_rows(above, mass), 1.0 / denom)
+                self.maps[k + 1] = _divide_rows(merged.weighted_rows(above, mass), denom)
             self.row_plogp[k + 1] = merged.rows(self.row_plogp[k + 1] * mass) / denom
         # Levels above are unchanged: they see level k only through sums over copies.
 
@@ -955,26 +959,20 @@ class _Support:
             target = np.where(self.target >= 0, target[np.maximum(self.target, 0)], -1)
         return _Support(self.indptr, self.indices, self.lead, target)
 
-    def candidates(self, rows: np.ndarray, marks: np.ndarray, n_old: int) -> np.ndarray:
+    def candidates(self, rows: np.ndarray, marks: np.ndarray) -> np.ndarray:
         """Ascending (renamed) columns where any of `rows` is nonzero. `marks`: zeroed scratch
-        of the new column count, left zeroed."""
+        of the new column count, left zeroed (it also removes the repeats)."""
         starts, stops = self.indptr[rows], self.indptr[rows + 1]
         lengths = stops - starts
         offsets = np.repeat(starts - np.cumsum(lengths) + lengths, lengths)
         old = self.indices[np.arange(int(lengths.sum())) + offsets]
         if self.target is not None:
-            seen = np.zeros(n_old, dtype=bool)
-            seen[old] = True
-            old = self.target[np.flatnonzero(seen)]
+            old = self.target[old]
             old = old[old >= 0]
         marks[old] = True
         out = np.flatnonzero(marks)
         marks[out] = False
         return out
-
-    @property
-    def n_old(self) -> int:
-        return int(self.target.shape[0]) if self.target is not None else 0
 
     @property
     def renamed_lead(self) -> np.ndarray:
@@ -1190,12 +1188,13 @@ def _row_plogp(matrix: np.ndarray) -> np.ndarray:
     return out
 
 
-def _scale_rows(matrix: Map, scale: np.ndarray) -> Map:
-    """matrix * scale[:, None], in place, for a dense or sparse (CSR) map."""
+def _divide_rows(matrix: Map, denom: np.ndarray) -> Map:
+    """matrix / denom[:, None], in place, for a dense or sparse (CSR) map (a division, as the
+    dense code always did: multiplying by 1 / denom rounds differently)."""
     if sparse.issparse(matrix):
-        matrix.data *= np.repeat(scale, np.diff(matrix.indptr))
+        matrix.data /= np.repeat(denom, np.diff(matrix.indptr))
     else:
-        matrix *= scale[:, None]
+        matrix /= denom[:, None]
     return matrix
 
 

@@ -10,7 +10,15 @@ import numpy as np
 
 from ashita.data import Layer, PrimitiveSet, SceneGraph, TaskHierarchy
 from ashita.errors import BackendError
-from ashita.viz.layout import DEFAULT_LAYOUT, STACKED_LAYERS, LayoutConfig, ViewLayout, layout_scene
+from ashita.viz.layout import (
+    DEFAULT_LAYOUT,
+    HOME_PITCH,
+    HOME_YAW,
+    STACKED_LAYERS,
+    LayoutConfig,
+    ViewLayout,
+    layout_scene,
+)
 from ashita.viz.page import LAYER_COLORS, hierarchy_tree
 
 #: Sphere radius of each stacked layer, as a share of the gap between layers.
@@ -148,7 +156,7 @@ def _frame_camera(server: Any, layout: ViewLayout) -> None:
     )
     center = (lo + hi) / 2
     radius = max(0.5, float(np.linalg.norm(hi - lo)) / 2)
-    yaw, pitch, fov = -2.2, 0.42, np.deg2rad(50.0)
+    yaw, pitch, fov = HOME_YAW, HOME_PITCH, np.deg2rad(50.0)  # the page's home view
     back = np.array([np.cos(pitch) * np.cos(yaw), np.cos(pitch) * np.sin(yaw), np.sin(pitch)])
     camera = server.initial_camera
     camera.up = (0.0, 0.0, 1.0)

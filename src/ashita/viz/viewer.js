@@ -57,7 +57,7 @@
   function fmt(v, d) { return Number(v).toFixed(d === undefined ? 2 : d); }
 
   // ---------- camera ----------
-  var HOME = data.home || { yaw: -2.2, pitch: 0.42 };  // the layout's home view (viz.layout)
+  var HOME = data.home;  // the layout's home view (viz.layout HOME_YAW, HOME_PITCH)
   var cam = { yaw: HOME.yaw, pitch: HOME.pitch, dist: 10, target: [0, 0, 0], fov: (40 * Math.PI) / 180 };
   var home = null;
   var V = { W: 1, H: 1, dpr: 1, f: 1, eye: [0, 0, 0], right: [1, 0, 0], up: [0, 0, 1], fwd: [0, 1, 0] };
