@@ -7,6 +7,7 @@ import multiprocessing
 import sqlite3
 import subprocess
 import sys
+from unittest import mock
 
 import pytest
 
@@ -21,7 +22,7 @@ from ashita.backends.llm import (
     make_llm,
     parse_answer,
 )
-from ashita.backends.llm.base import InvalidAnswer
+from ashita.backends.llm.base import InvalidAnswer, llm_layers
 from ashita.backends.llm.questions import (
     build_query,
     ground_objects,
@@ -170,6 +171,17 @@ def test_cached_llm_stores_only_valid_answers(tmp_path):
     assert cache.get("scripted:test", SCORES_QUERY) == GOOD  # stored under the original query
     assert ask(llm, SCORES_QUERY)["scores"]["fork"] == 0.8
     assert len(inner.queries) == 2  # the second ask was served from the cache
+
+
+def test_llm_layers_lists_the_wrapped_models_outermost_first(tmp_path):
+    inner = Scripted(GOOD)
+    outer = CachedLLM(
+        CachedLLM(inner, AnswerCache(tmp_path / "a.sqlite")), AnswerCache(tmp_path / "b.sqlite")
+    )
+    assert llm_layers(outer) == [outer, outer.inner, inner]
+    assert llm_layers(inner) == [inner]
+    # an object that has every attribute (a mock) still gives a finite list
+    assert len(llm_layers(mock.Mock())) == 16
 
 
 def test_invalid_cached_answer_is_forgotten_and_reasked(tmp_path):

@@ -40,6 +40,7 @@ import numpy as np
 import ashita
 from ashita.backends.embedding import DEFAULT_ENCODER, TextEncoder, make_encoder
 from ashita.backends.llm import LLM, make_llm
+from ashita.backends.llm.base import llm_layers
 from ashita.backends.llm.guided import scene_context
 from ashita.data import TaskHierarchy
 from ashita.data.io import atomic_write_json
@@ -243,8 +244,7 @@ def usage_counters(llm: Any) -> dict[str, float] | None:
     answer cache served and questions handed to the fallback; None for an LLM that keeps none."""
     usage = None
     hits = fallbacks = None
-    layer = llm
-    for _ in range(16):  # wrappers (guided, cached) hold the model as `inner`
+    for layer in llm_layers(llm):
         if fallbacks is None and isinstance(getattr(layer, "fallbacks", None), list):
             fallbacks = len(layer.fallbacks)
         if hits is None and isinstance(getattr(layer, "hits", None), int):
@@ -252,9 +252,6 @@ def usage_counters(llm: Any) -> dict[str, float] | None:
         found = layer.__dict__.get("usage") if hasattr(layer, "__dict__") else None
         if usage is None and found is not None and hasattr(found, "requests"):
             usage = found
-        if not hasattr(layer, "inner"):
-            break
-        layer = layer.inner
     if usage is None:
         return None
     out = {name: float(getattr(usage, name, 0) or 0) for name in _USAGE_COUNTERS}

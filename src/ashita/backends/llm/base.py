@@ -60,6 +60,16 @@ class LLM(Protocol):
     def answer(self, query: Query) -> str: ...
 
 
+def llm_layers(llm: Any, limit: int = 16) -> list[Any]:
+    """`llm` and the models it wraps, outermost first: wrappers (the answer cache, the guided model)
+    hold theirs as `inner`. At most `limit` layers (an object that answers every attribute, such
+    as a mock, would otherwise never end)."""
+    layers = [llm]
+    while len(layers) < limit and hasattr(layers[-1], "inner"):
+        layers.append(layers[-1].inner)
+    return layers
+
+
 class LLMAnswerError(BackendError):
     """The LLM kept giving answers that are not valid JSON for the query's schema."""
 

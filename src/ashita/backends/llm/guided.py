@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from ashita.backends.llm.base import LLM, Query
+from ashita.backends.llm.base import LLM, Query, llm_layers
 from ashita.backends.llm.questions import build_query
 
 _SCENE: contextvars.ContextVar[tuple[str, ...] | None] = contextvars.ContextVar(
@@ -135,7 +135,7 @@ class GuidedLLM:
 
     def report(self) -> dict[str, Any]:
         """What goes into iterations.json: fallbacks and the model's token usage."""
-        usage = _innermost(self.inner).__dict__.get("usage")
+        usage = llm_layers(self.inner)[-1].__dict__.get("usage")
         return {
             "spec": self.spec,
             "fallbacks": list(self.fallbacks),
@@ -324,9 +324,3 @@ def _candidates(
 
 def _readable(name: str) -> str:
     return " ".join(str(name).replace("_", " ").split())
-
-
-def _innermost(llm: Any) -> Any:
-    while hasattr(llm, "inner"):
-        llm = llm.inner
-    return llm
