@@ -209,6 +209,8 @@ def _build(
         up_spin_frames=config.up_spin_frames,
         open_containers=config.survey == "open",
     )
+    # what closed furniture hides (the survey opens these boxes when it opens containers)
+    contents = container_contents(gt.mins, gt.maxs)
     if not (rgbd_dir / "poses.txt").is_file():
         noise = (
             PoseNoise(drift_translation=config.drift, seed=config.drift_seed)
@@ -216,7 +218,7 @@ def _build(
             else None
         )
         # Frames first, poses.txt last: an interrupted render is redone, never half-read.
-        render_survey(gt, rgbd_dir, survey=survey, pose_noise=noise)
+        render_survey(gt, rgbd_dir, survey=survey, pose_noise=noise, contents=contents)
     fconfig = frontend_config(gt, config)
     result = run_frontend(rgbd_dir, fconfig)
     write_frontend_output(result, fconfig, scene_dir)
@@ -242,12 +244,11 @@ def _build(
     }
     stats["association_accuracy"] = result.association_accuracy()
     # what closed furniture hides, and what this survey opened
-    contents = container_contents(gt.mins, gt.maxs)
     stats["containers"] = sum(bool(inner) for inner in contents)
     stats["contained_objects"] = len({i for inner in contents for i in inner})
     labels = gt.labels or ()
     stats["opened_containers"] = sorted(
-        str(labels[k]) for k in survey_world(gt, survey)[2].tolist()
+        str(labels[k]) for k in survey_world(gt, survey, contents=contents)[2].tolist()
     )
     record = {
         "format": RECORD_FORMAT,

@@ -192,11 +192,17 @@ def door_faces(mins: np.ndarray, maxs: np.ndarray, viewpoints: np.ndarray) -> np
 
 
 def open_containers(
-    world: BoxWorld, viewpoints: np.ndarray, min_enclosed: float = 0.5
+    world: BoxWorld,
+    viewpoints: np.ndarray,
+    min_enclosed: float = 0.5,
+    *,
+    contents: list[list[int]] | None = None,
 ) -> tuple[BoxWorld, np.ndarray]:
     """`world` with every container drawn open at its door face (`door_faces` from `viewpoints`),
-    and the (C,) indices of the opened boxes. Boxes already open in `world` stay open."""
-    contents = container_contents(world.mins, world.maxs, min_enclosed)
+    and the (C,) indices of the opened boxes. Boxes already open in `world` stay open.
+    `contents`: the world's `container_contents` at `min_enclosed` when the caller has them."""
+    if contents is None:
+        contents = container_contents(world.mins, world.maxs, min_enclosed)
     opened = np.array([k for k, inner in enumerate(contents) if inner], dtype=np.int64)
     faces = (
         np.zeros((len(world.labels), 6), dtype=bool)

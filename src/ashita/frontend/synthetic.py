@@ -66,16 +66,20 @@ class SurveyConfig:
 
 
 def survey_world(
-    prims: PrimitiveSet, survey: SurveyConfig | None = None
+    prims: PrimitiveSet,
+    survey: SurveyConfig | None = None,
+    *,
+    contents: list[list[int]] | None = None,
 ) -> tuple[BoxWorld, np.ndarray, np.ndarray]:
     """The world `render_survey` draws for `prims`, its (K, 2) stops, and the (C,) indices of the
-    boxes it opens (none unless `survey.open_containers`)."""
+    boxes it opens (none unless `survey.open_containers`). `contents`: the `container_contents`
+    of `prims`' boxes when the caller has them."""
     survey = survey or SurveyConfig()
     world = BoxWorld.from_primitives(prims)
     stops = survey_waypoints(world, spacing=survey.spacing, camera_height=survey.camera_height)
     opened = np.zeros(0, dtype=np.int64)
     if survey.open_containers:
-        world, opened = open_containers(world, stops)
+        world, opened = open_containers(world, stops, contents=contents)
     return world, stops, opened
 
 
@@ -86,15 +90,17 @@ def render_survey(
     survey: SurveyConfig | None = None,
     render: RenderConfig | None = None,
     pose_noise: PoseNoise | None = None,
+    contents: list[list[int]] | None = None,
 ):
     """Render `prims` (labels required) along a survey path: a grid of stops, a full turn at each
     (with `survey.open_containers`, containers opened at the side facing their nearest stop).
 
     Writes the frontend's input layout (rgb/, depth/, instance/, labels.json, intrinsics.json,
-    poses.txt) to `rgbd_dir` and returns the renderer's `RenderedSequence`.
+    poses.txt) to `rgbd_dir` and returns the renderer's `RenderedSequence`. `contents`: as in
+    `survey_world`.
     """
     survey = survey or SurveyConfig()
-    world, stops, _ = survey_world(prims, survey)
+    world, stops, _ = survey_world(prims, survey, contents=contents)
     waypoints = np.column_stack([stops, np.full(len(stops), world.floor_z + survey.camera_height)])
     poses = look_around_trajectory(
         waypoints,
