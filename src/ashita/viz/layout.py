@@ -256,15 +256,7 @@ def tree_positions(kept: list) -> dict[str, tuple[float, float]]:
         ]
     )
     _fewer_crossings(kids, children, own, by_id)
-    order: dict[Layer, list[str]] = {layer: [] for layer in STACKED_LAYERS}
-
-    def visit(i: str) -> None:
-        order[by_id[i].layer].append(i)
-        for c in kids.get(i, []):
-            visit(c)
-
-    for root in kids[""]:
-        visit(root)
+    order = _tree_order(kids, by_id)
     span = max(own.values()) - min(own.values())
     span = max(span, 1.0)
     along: dict[str, float] = {}
@@ -291,21 +283,27 @@ def tree_positions(kept: list) -> dict[str, tuple[float, float]]:
     return out
 
 
-def _leaf_crossings(
-    kids: dict[str, list[str]], children: dict[str, list[str]], own: dict[str, float], by_id: dict
-) -> int:
-    """Item -> primitive edges that cross in the 1-D picture: the items in tree order along the
-    row, the primitives at their own positions (pairs from one item do not count)."""
-    items: list[str] = []
+def _tree_order(kids: dict[str, list[str]], by_id: dict) -> dict[Layer, list[str]]:
+    """The stacked nodes of each layer in tree order: depth first from the roots (`kids[""]`),
+    each node's children in their list's order."""
+    order: dict[Layer, list[str]] = {layer: [] for layer in STACKED_LAYERS}
 
     def visit(i: str) -> None:
-        if by_id[i].layer == Layer.ITEMS:
-            items.append(i)
+        order[by_id[i].layer].append(i)
         for c in kids.get(i, []):
             visit(c)
 
     for root in kids[""]:
         visit(root)
+    return order
+
+
+def _leaf_crossings(
+    kids: dict[str, list[str]], children: dict[str, list[str]], own: dict[str, float], by_id: dict
+) -> int:
+    """Item -> primitive edges that cross in the 1-D picture: the items in tree order along the
+    row, the primitives at their own positions (pairs from one item do not count)."""
+    items = _tree_order(kids, by_id)[Layer.ITEMS]
     seen: list[float] = []  # primitive positions of the items so far, sorted
     total = 0
     for i in items:
