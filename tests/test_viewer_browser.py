@@ -189,6 +189,70 @@ def test_page_readable_at_two_window_sizes(tmp_path, page, size):
         shutil.copyfile(shot, Path(keep) / shot.name)
 
 
+# the crossing count of a view: counted once the view is still, reused by a redraw in the same
+# view (a selection), counted once for a whole orbit, the same again back at home
+SETTLING = """
+<script>
+(function () {
+  var api = window.ashitaViewer, canvas = document.getElementById("view"), out = {};
+  var box = canvas.getBoundingClientRect(), x = 300;
+  function status() { return JSON.parse(document.getElementById("ashita-status").textContent); }
+  function fire(type, px) {
+    canvas.dispatchEvent(new PointerEvent(type, {
+      clientX: box.left + px, clientY: box.top + 300, bubbles: true, pointerId: 1, button: 0,
+      buttons: 1 }));
+  }
+  function note(name) {
+    var s = status();
+    out[name] = { crossings: s.crossings, counts: api.crossingCounts, frames: s.frames,
+                  selected: s.selected };
+  }
+  var steps = [
+    [300, function () { note("home"); api.select("t1.s0"); }],
+    [100, function () { note("selected"); fire("pointerdown", x); }],
+  ];
+  for (var k = 0; k < 5; k++) steps.push([60, function () { x += 40; fire("pointermove", x); }]);
+  steps.push([0, function () { note("moving"); fire("pointerup", x); }]);
+  steps.push([400, function () { note("orbit"); api.reset(); note("reset"); }]);
+  steps.push([300, function () {
+    note("back");
+    document.getElementById("ashita-probe").textContent = JSON.stringify(out);
+  }]);
+  function run(k) {
+    if (k < steps.length) setTimeout(function () { steps[k][1](); run(k + 1); }, steps[k][0]);
+  }
+  run(0);
+})();
+</script>
+<pre id="ashita-probe" hidden></pre>
+</body>"""
+
+
+def test_crossings_are_counted_once_per_settled_view(tmp_path, page):
+    driven = tmp_path / "settling.html"
+    driven.write_text(
+        page.read_text(encoding="utf-8").replace("</body>", SETTLING), encoding="utf-8"
+    )
+    dom = run_chromium(tmp_path, driven, "--dump-dom")
+    assert viewer_status(dom)["ok"]
+    seen = json.loads(
+        html.unescape(
+            re.search(r'<pre id="ashita-probe" hidden="">(.*?)</pre>', dom, re.S).group(1)
+        )
+    )
+    home, selected, moving, orbit = seen["home"], seen["selected"], seen["moving"], seen["orbit"]
+    assert home["counts"] == 1 and home["crossings"]["stacked"] == 0, seen
+    # a selection redraws in the same view: the count is reused, not made again
+    assert selected["selected"] == ["n:t1.s0"] and selected["frames"] > home["frames"], seen
+    assert selected["crossings"] == home["crossings"] and selected["counts"] == 1, seen
+    # while the view moves there is no count yet; the orbit's end view is counted once
+    assert moving["frames"] >= selected["frames"] + 3 and moving["crossings"] is None, seen
+    assert orbit["counts"] == 2 and orbit["crossings"] is not None, seen
+    # the home view again: not counted at once, then counted, as at the start
+    assert seen["reset"]["crossings"] is None and seen["reset"]["counts"] == 2, seen
+    assert seen["back"]["counts"] == 3 and seen["back"]["crossings"] == home["crossings"], seen
+
+
 # clicks a task's entry in the side panel: its branch (subtasks, items) is marked in the panel
 BRANCH = """
 <script>

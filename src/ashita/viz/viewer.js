@@ -443,10 +443,31 @@
       frames: frames,
       selected: selected ? Object.keys(selected.ids) : [],
       labels: labelStats,
-      crossings: edgeCrossings(),
+      crossings: crossingsOfView(),
       legendHits: legendHits(),
       view: [Math.round(V.W), Math.round(V.H)],
     });
+  }
+
+  // Counting crossings tries every pair of edges, too slow for every frame of an orbit on a large
+  // scene: a count is kept for the view it was made in (a redraw in the same view, a selection,
+  // reuses it), and a new view is counted once it has been still for SETTLE_MS; until then the
+  // status says null
+  var SETTLE_MS = 200;
+  var counted = { key: null, crossings: null }, settling = null;
+  function viewKey() { return JSON.stringify([V.W, V.H, V.f, V.eye, V.right, V.up, V.fwd]); }
+  function crossingsOfView() {
+    var key = viewKey();
+    if (counted.key === key) return counted.crossings;
+    if (settling !== null) clearTimeout(settling);
+    settling = setTimeout(function () {
+      settling = null;
+      if (viewKey() !== key) return;
+      counted = { key: key, crossings: edgeCrossings() };
+      window.ashitaViewer.crossingCounts += 1;
+      publish();
+    }, SETTLE_MS);
+    return null;
   }
 
   // pairs of drawn child -> parent edges that cross on screen (edges that share a node do not
@@ -678,6 +699,7 @@
     nodeCounts: counts,
     drawnNodes: 0,
     frames: 0,
+    crossingCounts: 0,  // how often the edge crossings were counted (once per settled view)
     // highlight the nodes of a hierarchy entity (null or unknown: clear); true if it has nodes
     select: function (entity) {
       var entry = entity ? entries[entity] : null;
