@@ -9,6 +9,7 @@ import re
 import shutil
 import subprocess
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -65,6 +66,21 @@ def viewer_status(dom: str) -> dict:
     return json.loads(html.unescape(match.group(1)))
 
 
+def run_driven(tmp_path: Path, page: Path, script: str) -> tuple[dict, Any]:
+    """Run `page` with `script` added at the end of its body; it writes JSON into the element
+    `ashita-probe`. Returns the page's status (checked ok) and that JSON."""
+    driven = tmp_path / "driven.html"
+    probe = '<pre id="ashita-probe" hidden></pre>'
+    text = page.read_text(encoding="utf-8").replace("</body>", f"{script}{probe}\n</body>")
+    driven.write_text(text, encoding="utf-8")
+    dom = run_chromium(tmp_path, driven, "--dump-dom")
+    status = viewer_status(dom)
+    assert status["ok"], status
+    found = re.search(r'<pre id="ashita-probe" hidden="">(.*?)</pre>', dom, re.S)
+    assert found, "probe element missing from the DOM"
+    return status, json.loads(html.unescape(found.group(1)))
+
+
 @pytest.fixture(scope="module")
 def page(tmp_path_factory) -> Path:
     graph, hierarchy, prims = sample_scene()
@@ -112,23 +128,11 @@ setTimeout(function () {
   }, 200);
 }, 100);
 </script>
-<pre id="ashita-probe" hidden></pre>
-</body>"""
+"""
 
 
 def test_page_hover_click_orbit_zoom(tmp_path, page):
-    driven = tmp_path / "driven.html"
-    driven.write_text(
-        page.read_text(encoding="utf-8").replace("</body>", INTERACTION), encoding="utf-8"
-    )
-    dom = run_chromium(tmp_path, driven, "--dump-dom")
-    status = viewer_status(dom)
-    assert status["ok"], status
-    probe = json.loads(
-        html.unescape(
-            re.search(r'<pre id="ashita-probe" hidden="">(.*?)</pre>', dom, re.S).group(1)
-        )
-    )
+    status, probe = run_driven(tmp_path, page, INTERACTION)
     assert "prepare for dinner" in probe["tip"] and "confidence 0.900" in probe["tip"]
     assert "prepare for dinner" in probe["selected"]
     assert status["selected"] == ["n:t0"]
@@ -224,22 +228,11 @@ SETTLING = """
   run(0);
 })();
 </script>
-<pre id="ashita-probe" hidden></pre>
-</body>"""
+"""
 
 
 def test_crossings_are_counted_once_per_settled_view(tmp_path, page):
-    driven = tmp_path / "settling.html"
-    driven.write_text(
-        page.read_text(encoding="utf-8").replace("</body>", SETTLING), encoding="utf-8"
-    )
-    dom = run_chromium(tmp_path, driven, "--dump-dom")
-    assert viewer_status(dom)["ok"]
-    seen = json.loads(
-        html.unescape(
-            re.search(r'<pre id="ashita-probe" hidden="">(.*?)</pre>', dom, re.S).group(1)
-        )
-    )
+    _, seen = run_driven(tmp_path, page, SETTLING)
     home, selected, moving, orbit = seen["home"], seen["selected"], seen["moving"], seen["orbit"]
     assert home["counts"] == 1 and home["crossings"]["stacked"] == 0, seen
     # a selection redraws in the same view: the count is reused, not made again
@@ -263,18 +256,9 @@ setTimeout(function () {
   document.getElementById("ashita-probe").textContent = JSON.stringify(marked);
 }, 100);
 </script>
-<pre id="ashita-probe" hidden></pre>
-</body>"""
+"""
 
 
 def test_click_on_a_task_highlights_its_branch(tmp_path, page):
-    driven = tmp_path / "branch.html"
-    driven.write_text(page.read_text(encoding="utf-8").replace("</body>", BRANCH), encoding="utf-8")
-    dom = run_chromium(tmp_path, driven, "--dump-dom")
-    assert viewer_status(dom)["ok"]
-    marked = json.loads(
-        html.unescape(
-            re.search(r'<pre id="ashita-probe" hidden="">(.*?)</pre>', dom, re.S).group(1)
-        )
-    )
+    _, marked = run_driven(tmp_path, page, BRANCH)
     assert len(marked) >= 2 and any("prepare for dinner" in m for m in marked)
