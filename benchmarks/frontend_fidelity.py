@@ -84,9 +84,12 @@ def _seen(ours: GroundingScores, ref: GroundingScores) -> tuple[float | None, fl
     )
 
 
-def _attribution(built, gt_cases, method, cache: str) -> list[dict]:
+def _attribution(built, gt_cases, method, cache: str, gt_by_house, rgbd_scores) -> list[dict]:
     """Correct steps per house on the gt scene, the gt scene less the objects the frontend missed,
-    the frontend scene with clean features, with ground-truth boxes, and as built."""
+    the frontend scene with clean features, with ground-truth boxes, and as built.
+
+    The gt and as-built scenes are graded by `main` already: `gt_by_house` (house -> scores) and
+    `rgbd_scores` (per built case, in order); only the hybrids are run and graded here."""
     names = ("gt", "gt-less-missed", "rgbd-clean-features", "rgbd-gt-boxes", "rgbd")
     variants = []
     for gt_case, (case, _) in zip(gt_cases, built, strict=True):
@@ -129,7 +132,7 @@ def _attribution(built, gt_cases, method, cache: str) -> list[dict]:
             name=f"{case.name}-gt-boxes",
             primitives=replace(prims, centers=centers, extents=extents),
         )
-        variants.append((gt_case, less, clean, boxes, case))
+        variants.append((less, clean, boxes))
     grid = run_grid(
         [c for row in variants for c in row],
         [method],
@@ -137,25 +140,29 @@ def _attribution(built, gt_cases, method, cache: str) -> list[dict]:
         cache_dir=f"{cache}/cells",
     )
     out = []
-    for row in variants:
+    for gt_case, row, rgbd_score in zip(gt_cases, variants, rgbd_scores, strict=True):
         correct = [
-            score_grounding_case(
-                grid.cell(c.name, method.name, Mode.GROUNDING).hierarchy, c
-            ).correct
-            for c in row
+            gt_by_house[gt_case.house].correct,
+            *(
+                score_grounding_case(
+                    grid.cell(c.name, method.name, Mode.GROUNDING).hierarchy, c
+                ).correct
+                for c in row
+            ),
+            rgbd_score.correct,
         ]
-        steps = sum(len(t.steps) for t in row[0].tasks)
+        steps = sum(len(t.steps) for t in gt_case.tasks)
         out.append(
-            {"house": row[0].house, "steps": steps, **dict(zip(names, correct, strict=True))}
+            {"house": gt_case.house, "steps": steps, **dict(zip(names, correct, strict=True))}
         )
     total = {"house": "all", "steps": sum(r["steps"] for r in out)}
     total |= {n: sum(r[n] for r in out) for n in names}
     return [*out, total]
 
 
-def _order_floor(gt_cases, method, cache: str, orders: int) -> list[dict]:
-    """Correct steps per house on the gt scene and on it with its primitives permuted (seeds
-    1..orders): what the grounding's order sensitivity alone moves."""
+def _order_floor(gt_cases, method, cache: str, orders: int, gt_by_house) -> list[dict]:
+    """Correct steps per house on the gt scene (graded by `main`: `gt_by_house`) and on it with
+    its primitives permuted (seeds 1..orders): what the grounding's order sensitivity alone moves."""
     permuted = []
     for case in gt_cases:
         for seed in range(1, orders + 1):
@@ -168,15 +175,15 @@ def _order_floor(gt_cases, method, cache: str, orders: int) -> list[dict]:
                     primitive_to_object=case.primitive_to_object[order],
                 )
             )
-    grid = run_grid([*gt_cases, *permuted], [method], (Mode.GROUNDING,), cache_dir=f"{cache}/cells")
+    grid = run_grid(permuted, [method], (Mode.GROUNDING,), cache_dir=f"{cache}/cells")
     out = []
     for case in gt_cases:
-        mine = [case, *(c for c in permuted if c.house == case.house)]
-        correct = [
+        correct = [gt_by_house[case.house].correct] + [
             score_grounding_case(
                 grid.cell(c.name, method.name, Mode.GROUNDING).hierarchy, c
             ).correct
-            for c in mine
+            for c in permuted
+            if c.house == case.house
         ]
         out.append({"house": case.house, "correct": correct})
     return out
@@ -272,7 +279,8 @@ def main() -> None:
             )
         print(f"# {name}: {seconds:.0f} s (render + frontend, cached parts excluded)", flush=True)
         if args.attribute:
-            for r in _attribution(built, gt_cases, method, args.cache):
+            rgbd_scores = [s for _, _, s in per_house]
+            for r in _attribution(built, gt_cases, method, args.cache, gt_by_house, rgbd_scores):
                 print(
                     f"# {name} {r['house']:8s} correct of {r['steps']}: gt {r['gt']}, "
                     f"gt less missed {r['gt-less-missed']}, rgbd clean features "
@@ -281,7 +289,7 @@ def main() -> None:
                 )
                 rows.append({"variant": name, "attribution": r})
     if args.orders > 0:
-        for row in _order_floor(gt_cases, method, args.cache, args.orders):
+        for row in _order_floor(gt_cases, method, args.cache, args.orders, gt_by_house):
             print(f"# gt scene in other orders {row['house']:8s} correct {row['correct']}")
             rows.append({"variant": "gt-orders", **row})
     if args.json:
