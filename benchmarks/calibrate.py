@@ -1,12 +1,22 @@
 """Fit the shipped confidence calibration (`src/ashita/hierarchy/calibration.json`) on the DEV suite.
 
     python benchmarks/calibrate.py [--seed 1] [--houses 3] [--out src/ashita/hierarchy/calibration.json]
+    python benchmarks/calibrate.py --kind [--seed 1] [--houses 24] [--out ...]
 
-Runs the default pipeline in grounding mode (tasks and subtasks given, items from the offline LLM)
-on the dev suite (seed 1; the reported suite is seed 0) in both grounding modes with calibration off,
-collects each step's target evidence and whether the step is right (target inside the reference
-object), fits the item model (logistic on `calibration.FEATURES`), then the task model on the
-calibrated steps (P(all steps right)). Prints dev ECE before and after.
+Item and task models (default stage): runs the default pipeline in grounding mode (tasks and
+subtasks given, items from the offline LLM) on the dev suite (seed 1; the reported suite is seed 0)
+in both grounding modes with calibration off, collects each step's target evidence and whether the
+step is right (target inside the reference object), fits the item model (logistic on
+`calibration.FEATURES`), then the task model on the calibrated steps (P(all steps right)). Prints
+dev ECE before and after.
+
+Kind models (`--kind`): runs the bench's rows `ashita` (context grounding) and `ashita-paper`
+(paper grounding) in task-analysis mode with the calibration in `--out` on the first `--houses`
+houses of the dev suite, collects every grounded item's evidence features and whether it lies on an
+object of its kind (`report.items_on_their_kind`, the bench report's items criterion), fits the
+kind model (logistic on the same features) and writes it into `--out` beside the item and task
+models, which it leaves as they are. Prints dev ECE of the item confidence and of the kind
+probability (in-sample, and held out by a house-level 4-fold cross-validation).
 """
 
 from __future__ import annotations
@@ -28,6 +38,7 @@ from ashita.hierarchy.calibration import (
     ModePair,
     expected_calibration_error,
     fit_logistic,
+    load_calibration,
     save_calibration,
 )
 from ashita.hierarchy.scene_update import GroundingStrategy, SceneUpdateConfig
@@ -106,15 +117,125 @@ def fit_mode(rows):
     return ModePair(item=item, task=task), info
 
 
+KIND_ROWS = {"context": "ashita", "paper": "ashita-paper"}
+"""Grounding mode -> the bench row whose task-analysis items the kind model is fitted on."""
+
+
+def collect_kind(cases, strategy: str, encoder, llm):
+    """Per grounded item of the row's task-analysis output: (features, on its kind, case, setting,
+    item confidence)."""
+    from ashita.eval.methods import PipelineMethod, get_method
+    from ashita.eval.report import items_on_their_kind
+
+    method = get_method(KIND_ROWS[strategy])
+    assert isinstance(method.predict, PipelineMethod)
+    assert method.predict.config.scene.grounding.value == strategy
+    rows = []
+    for case in cases:
+        result = method.predict.run(case, llm, encoder, Mode.TASK_ANALYSIS)
+        evidence = result.assessment.evidence if result.assessment else {}
+        predicted = result.hierarchy.without_null_task()
+        for item, ok in items_on_their_kind(predicted, case):
+            ev = evidence.get(item.id)
+            if ev is None:
+                continue
+            assert item.grounding is not None
+            house = case.name.split("-")[0]
+            rows.append((ev.features(), ok, house, case.setting.value, item.grounding.confidence))
+        print(f"  {strategy} {case.name}: {len(rows)} items so far", flush=True)
+    return rows
+
+
+def _ece_by_setting(p: np.ndarray, y: np.ndarray, settings: np.ndarray) -> dict[str, float | None]:
+    out: dict[str, float | None] = {
+        s: expected_calibration_error(p[settings == s], y[settings == s])
+        for s in sorted(set(settings.tolist()))
+    }
+    out["pooled"] = expected_calibration_error(p, y)
+    return out
+
+
+def fit_kind(rows, folds: int = 4):
+    """The kind model on all rows, and dev ECE: item confidence, kind probability in-sample and
+    held out (house-level `folds`-fold cross-validation: fit on the other houses' rows)."""
+    x = np.stack([r[0] for r in rows])
+    y = np.array([r[1] for r in rows], dtype=float)
+    houses = np.array([r[2] for r in rows])
+    settings = np.array([r[3] for r in rows])
+    before = np.array([r[4] for r in rows], dtype=float)
+    kind = fit_logistic(x, y, l2=1.0)
+    p = np.array([kind(v) for v in x])
+    names = sorted(set(houses.tolist()))
+    folds = min(folds, len(names))
+    held = np.zeros(len(y))
+    for f in range(folds):
+        test = np.isin(houses, names[f::folds])
+        model = fit_logistic(x[~test], y[~test], l2=1.0)
+        held[test] = [model(v) for v in x[test]]
+    info: dict[str, object] = {
+        "items": len(rows),
+        "kind_accuracy": float(y.mean()),
+        "mean_item_confidence": float(before.mean()),
+        "mean_kind_probability": float(p.mean()),
+        "ece_item_confidence": _ece_by_setting(before, y, settings),
+        "ece_kind": _ece_by_setting(p, y, settings),
+    }
+    if folds >= 2:
+        info[f"ece_kind_{folds}fold_held_out"] = _ece_by_setting(held, y, settings)
+    return kind, info
+
+
+def main_kind(args, argv: list[str] | None) -> int:
+    """`--kind`: fit the kind models into the existing calibration file."""
+    current = load_calibration(args.out)
+    encoder = make_encoder()
+    llm = make_llm("offline", encoder_spec=encoder.spec)
+    cases = build_suite(
+        quick=False,
+        encoder_spec=encoder.spec,
+        seed=args.seed,
+        config=replace(SuiteConfig(), full_houses=args.houses),
+    )
+    models, infos = dict(current.models), {}
+    for strategy in args.modes.split(","):
+        pair = models.get(strategy)
+        if pair is None:
+            raise SystemExit(f"{args.out}: no '{strategy}' models to add a kind model to")
+        rows = collect_kind(cases, strategy, encoder, llm)
+        kind, infos[strategy] = fit_kind(rows)
+        models[strategy] = replace(pair, kind=kind)
+        print(strategy, infos[strategy], flush=True)
+    info = dict(current.info)
+    info["kind"] = {
+        "fitted_on": f"dev suite: build_suite(quick=False, seed={args.seed}), {args.houses} houses "
+        "x 2 settings, task-analysis mode of the bench rows "
+        + ", ".join(f"{KIND_ROWS[s]} ({s})" for s in args.modes.split(","))
+        + ", offline LLM, default encoder, the item and task models of this file",
+        "command": "python benchmarks/calibrate.py " + " ".join(argv or sys.argv[1:]),
+        "dev": infos,
+    }
+    save_calibration(Calibration(models=models, info=info), args.out)
+    print(f"wrote {args.out}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=1, help="dev suite seed (default 1)")
     parser.add_argument("--houses", type=int, default=3)
     parser.add_argument("--modes", default="context,paper")
     parser.add_argument("--out", type=Path, default=Path("src/ashita/hierarchy/calibration.json"))
+    parser.add_argument(
+        "--kind",
+        action="store_true",
+        help="fit only the kind models (task-analysis items: P(on an object of its kind)) into "
+        "--out, keeping its item and task models",
+    )
     args = parser.parse_args(argv)
     if args.seed == 0:
         parser.error("seed 0 is the reported suite: fit on the dev suite")
+    if args.kind:
+        return main_kind(args, argv)
     encoder = make_encoder()
     llm = make_llm("offline", encoder_spec=encoder.spec)
     wordbank = WordBank.build(encoder)
@@ -124,10 +245,16 @@ def main(argv: list[str] | None = None) -> int:
         seed=args.seed,
         config=replace(SuiteConfig(), quick_houses=args.houses),
     )
+    # The kind models (`--kind`) of a file being refitted are kept: their inputs, the evidence
+    # features, do not depend on the item and task models.
+    previous = load_calibration(args.out) if args.out.is_file() else Calibration()
     models, infos = {}, {}
     for strategy in args.modes.split(","):
         rows = collect(cases, strategy, encoder, llm, wordbank)
         models[strategy], infos[strategy] = fit_mode(rows)
+        old = previous.model(strategy)
+        if old is not None and old.kind is not None:
+            models[strategy] = replace(models[strategy], kind=old.kind)
         print(strategy, infos[strategy], flush=True)
     info = {
         "fitted_on": f"dev suite: build_suite(quick=True, seed={args.seed}), {args.houses} houses x "
@@ -135,6 +262,8 @@ def main(argv: list[str] | None = None) -> int:
         "command": "python benchmarks/calibrate.py " + " ".join(argv or sys.argv[1:]),
         "dev": infos,
     }
+    if any(m.kind is not None for m in models.values()) and "kind" in previous.info:
+        info["kind"] = previous.info["kind"]
     save_calibration(Calibration(models=models, info=info), args.out)
     print(f"wrote {args.out}")
     return 0

@@ -9,7 +9,10 @@ keeps them for evaluation only; the method never reads them) through `ashita.tex
 (`same_kind`, `is_a` both ways, compounds): "ok" when a label is of the item's kind, "OTHER" when
 both kinds are known and unrelated (a failure at confidence >= the threshold, "low" below it), "?"
 when a kind is unknown to the tables. "map:" shows each primitive's nearest word-bank name, what
-the map's features say the object is. Exit status 1 when any item fails.
+the map's features say the object is. "kind" is the grounding's `kind_confidence` (P(an object of
+the item's kind), where the calibration estimates it); the last line also counts items of another
+kind whose kind_confidence is >= the threshold. Exit status 1 when any item fails (by its
+`confidence`, the issue's criterion).
 """
 
 from __future__ import annotations
@@ -44,19 +47,28 @@ def check(hierarchy_path: Path, threshold: float, out=sys.stdout) -> int:
     for sub, item in absent:
         print(f"absent {item.name:18s} nearest {item.absent.nearest} ({sub.description})", file=out)
     checks = check_kinds(hierarchy, prims, wordbank)
+    kind_of = {
+        item.id: item.grounding.kind_confidence
+        for _, _, item in hierarchy.items()
+        if item.grounding is not None
+    }
     for c in checks:
         mark = {"same": "ok", "unknown": "?"}.get(
             c.relation, "OTHER" if c.confidence >= threshold else "low"
         )
+        kind = kind_of.get(c.item_id)
         print(
             f"{mark:6s} {c.name:18s} on {', '.join(c.labels)} conf {c.confidence:.2f}"
-            f"  map: {', '.join(c.map_names)}",
+            f" kind {'-' if kind is None else f'{kind:.2f}'}  map: {', '.join(c.map_names)}",
             file=out,
         )
     bad = sum(c.mismatch(threshold) for c in checks)
+    bad_kind = sum(
+        c.relation == "other" and (kind_of.get(c.item_id) or 0.0) >= threshold for c in checks
+    )
     print(
         f"{len(checks)} grounded, {len(absent)} absent, {bad} on an object of another kind with "
-        f"confidence >= {threshold}",
+        f"confidence >= {threshold} ({bad_kind} with kind_confidence >= {threshold})",
         file=out,
     )
     return bad

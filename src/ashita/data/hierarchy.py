@@ -31,20 +31,28 @@ class Grounding:
     extent: tuple[float, ...]
     radius: float
     confidence: float
+    """P(the grounding lies on the right object), where calibrated (docs/absence-and-confidence.md)."""
     primitives: tuple[int, ...] = ()
+    kind_confidence: float | None = None
+    """Items only, where calibrated: P(the grounded object is of the item's kind), whichever
+    instance it is (usually above `confidence`: among twins the kind is right more often than the
+    instance). None: not estimated (written to JSON only when set)."""
 
     @property
     def center_array(self) -> np.ndarray:
         return np.asarray(self.center, dtype=np.float64)
 
     def to_json(self) -> dict[str, Any]:
-        return {
+        out: dict[str, Any] = {
             "center": [float(v) for v in self.center],
             "extent": [float(v) for v in self.extent],
             "radius": float(self.radius),
             "confidence": float(self.confidence),
             "primitives": [int(p) for p in self.primitives],
         }
+        if self.kind_confidence is not None:
+            out["kind_confidence"] = float(self.kind_confidence)
+        return out
 
     @classmethod
     def from_json(cls, obj: Any, path: str | os.PathLike) -> Grounding | None:
@@ -67,12 +75,24 @@ class Grounding:
             path,
             "grounding radius and confidence must be finite",
         )
+        kind_confidence = obj.get("kind_confidence")
+        if kind_confidence is not None:
+            require(
+                isinstance(kind_confidence, (int, float))
+                and not isinstance(kind_confidence, bool)
+                and bool(np.isfinite(kind_confidence))
+                and 0.0 <= kind_confidence <= 1.0,
+                path,
+                "grounding kind_confidence must be a number in [0, 1] or null",
+            )
+            kind_confidence = float(kind_confidence)
         return cls(
             center=tuple(float(v) for v in center),
             extent=tuple(float(v) for v in extent),
             radius=radius,
             confidence=confidence,
             primitives=primitives,
+            kind_confidence=kind_confidence,
         )
 
 

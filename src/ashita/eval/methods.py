@@ -38,7 +38,7 @@ from ashita.hierarchy.bottom_up import BottomUpConfig, Solver
 from ashita.hierarchy.refine import scene_vocabulary
 from ashita.hierarchy.scene_update import GroundingStrategy, SceneUpdateConfig
 from ashita.hierarchy.wordbank import WordBank
-from ashita.pipeline import Mode, PipelineConfig, run_pipeline
+from ashita.pipeline import Mode, PipelineConfig, PipelineResult, run_pipeline
 
 Predict = Callable[[BenchmarkCase, LLM, TextEncoder, Mode], TaskHierarchy]
 
@@ -77,6 +77,12 @@ class PipelineMethod:
     def __call__(
         self, case: BenchmarkCase, llm: LLM, encoder: TextEncoder, mode: Mode
     ) -> TaskHierarchy:
+        return self.run(case, llm, encoder, mode).hierarchy.without_null_task()
+
+    def run(
+        self, case: BenchmarkCase, llm: LLM, encoder: TextEncoder, mode: Mode
+    ) -> PipelineResult:
+        """The whole pipeline result of this row on one case (evidence included)."""
         wordbank = None
         if self.config.refinement or self.config.plan_with_scene:
             wordbank = WordBank.build(encoder)
@@ -89,10 +95,9 @@ class PipelineMethod:
                 scene = scene_vocabulary(case.primitives, wordbank)
             start = case_initial_hierarchy(case, llm, scene)
         wordbank = wordbank if self.config.refinement else None
-        result = run_pipeline(
+        return run_pipeline(
             case.primitives, start, encoder, llm, self.config, mode=mode, wordbank=wordbank
         )
-        return result.hierarchy.without_null_task()
 
 
 METHODS: dict[str, Method] = {}

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from ashita.data import TaskHierarchy
+from ashita.data import Item, TaskHierarchy
 from ashita.data.io import atomic_write_bytes, atomic_write_json, atomic_write_text
 from ashita.eval.cases import BenchmarkCase
 from ashita.eval.methods import Method, PipelineMethod
@@ -497,15 +497,42 @@ def _add_records(into: dict[str, list], more: dict[str, list]) -> None:
         into[level].extend(values)
 
 
+def items_on_their_kind(predicted: TaskHierarchy, case: BenchmarkCase) -> list[tuple[Item, bool]]:
+    """Every grounded item of `predicted` (null task excluded, file order) and whether its grounding
+    lies on an object of its kind: its centre inside the box of a perceived object of the case
+    whose label is of the item's kind (`same_kind`) or a compound relation of it (`head_related`).
+    The items level of the calibration report, and what `benchmarks/calibrate.py` fits the kind
+    model to."""
+    from ashita.eval.metrics import points_in_boxes
+    from ashita.hierarchy.absence import head_related, same_kind
+
+    perceived = set(case.primitive_to_object.tolist())
+    objects = [o for o in case.objects if o.id in perceived]
+    out = []
+    for _, _, item in predicted.without_null_task().items():
+        g = item.grounding
+        if g is None:
+            continue
+        kind = [
+            o for o in objects if same_kind(o.label, item.name) or head_related(item.name, o.label)
+        ]
+        ok = False
+        if kind:
+            mins = np.stack([o.mins for o in kind])
+            maxs = np.stack([o.maxs for o in kind])
+            ok = bool(points_in_boxes(np.asarray(g.center), mins, maxs).any())
+        out.append((item, ok))
+    return out
+
+
 def confidence_records(
     predicted: TaskHierarchy, case: BenchmarkCase, mode: Mode
 ) -> dict[str, list[tuple[float, bool]]]:
     """(confidence, right) pairs. Grounding mode: each step's target (right: inside the step's
     object) and each task (right: all its steps right, confidence its grounding's). Task analysis:
-    each grounded item (right: on an object of its kind). Ungrounded entities say nothing."""
-    from ashita.eval.metrics import points_in_boxes
-    from ashita.hierarchy.absence import head_related, same_kind
-
+    each grounded item (right: on an object of its kind, `items_on_their_kind`; confidence its
+    grounding's `kind_confidence`, P(an object of its kind), where the calibration has a kind model,
+    else its `confidence`, P(the right object)). Ungrounded entities say nothing."""
     out = _empty_records()
     if mode is Mode.GROUNDING:
         score = score_grounding_case(predicted, case)
@@ -522,21 +549,11 @@ def confidence_records(
                 ok = all(right[s.id] for s in ref.steps)
                 out["tasks"].append((float(pred.grounding.confidence), bool(ok)))
         return out
-    perceived = set(case.primitive_to_object.tolist())
-    objects = [o for o in case.objects if o.id in perceived]
-    for _, _, item in predicted.without_null_task().items():
+    for item, ok in items_on_their_kind(predicted, case):
         g = item.grounding
-        if g is None:
-            continue
-        kind = [
-            o for o in objects if same_kind(o.label, item.name) or head_related(item.name, o.label)
-        ]
-        ok = False
-        if kind:
-            mins = np.stack([o.mins for o in kind])
-            maxs = np.stack([o.maxs for o in kind])
-            ok = bool(points_in_boxes(np.asarray(g.center), mins, maxs).any())
-        out["items"].append((float(g.confidence), ok))
+        assert g is not None  # items_on_their_kind lists grounded items only
+        conf = g.kind_confidence if g.kind_confidence is not None else g.confidence
+        out["items"].append((float(conf), ok))
     return out
 
 
@@ -583,7 +600,10 @@ def calibration_markdown(report: BenchReport) -> list[str]:
         "\n## Confidence calibration (ECE, 10 bins; reliability diagram: reliability.png)\n",
         _table(header, lines),
         "\nsteps and tasks: grounding mode (right = the step's target object / all steps of the "
-        "task); items: task analysis (right = on an object of the item's kind).",
+        "task; confidence = P(right object) / P(all steps right)); items: task analysis (right = "
+        "on an object of the item's kind; confidence = the grounding's kind_confidence, P(an "
+        "object of the item's kind), where the calibration has a kind model, else its confidence, "
+        "P(the right object)).",
     ]
 
 

@@ -20,8 +20,9 @@ kind is there:
 
 An item judged absent keeps `grounding: null` and an `absent` record (`Absence`: nearest name and
 similarity); refinement may later name an in-scene substitute. Every kept item grounding gets the
-calibrated confidence, subtasks the confidence of their target, tasks the calibrated probability that
-all their steps are right. See docs/absence-and-confidence.md.
+calibrated confidence (P(right object)) and, where the calibration has a kind model, its
+`kind_confidence` (P(an object of the item's kind)); subtasks the confidence of their target, tasks
+the calibrated probability that all their steps are right. See docs/absence-and-confidence.md.
 """
 
 from __future__ import annotations
@@ -143,6 +144,8 @@ class Assessment:
     evidence: dict[str, Evidence] = field(default_factory=dict)
     probability: dict[str, float] = field(default_factory=dict)
     """Calibrated probability per grounded (before the decision) item id."""
+    kind_probability: dict[str, float] = field(default_factory=dict)
+    """P(on an object of the item's kind) per kept grounded item id (empty without a kind model)."""
 
 
 def _canonical(name: str) -> str:
@@ -367,9 +370,16 @@ def assess_groundings(
     groundings.update(moved)
     for item_id in absent:
         groundings.pop(item_id, None)
+    kind_probability: dict[str, float] = {}
     for item_id, p in probability.items():
         if item_id in groundings:
-            groundings[item_id] = replace(groundings[item_id], confidence=float(p))
+            # evidence[item_id] is about the primitive the item is grounded on (moved ones: alt)
+            kind = model.kind_probability(evidence[item_id].features()) if model else None
+            if kind is not None:
+                kind_probability[item_id] = float(kind)
+            groundings[item_id] = replace(
+                groundings[item_id], confidence=float(p), kind_confidence=kind
+            )
     groundings = _parents(hierarchy, groundings, scene.groundings, model)
     names = {item.id: item.name for _, _, item in hierarchy.items()}
     graph = _graph(scene.graph, groundings, moved, names)
@@ -378,6 +388,7 @@ def assess_groundings(
         absent=absent,
         evidence=evidence,
         probability=probability,
+        kind_probability=kind_probability,
     )
 
 

@@ -2,8 +2,10 @@
 
 An item's model maps the evidence features of `ashita.hierarchy.absence.Evidence` to
 P(the item's grounding lies on the right object); a task's maps the log-probabilities of its steps to
-P(all its steps are right). The shipped parameters (`calibration.json`, one model pair per grounding
-mode) are fitted on the benchmark's dev suite by `benchmarks/calibrate.py`; `fit_logistic`,
+P(all its steps are right); the optional kind model maps the same features to P(the item's grounding
+lies on an object of the item's kind), whichever instance (`Grounding.kind_confidence`). The shipped
+parameters (`calibration.json`, one set of models per grounding mode) are fitted on the benchmark's
+dev suite by `benchmarks/calibrate.py`; `fit_logistic`,
 `expected_calibration_error` and `reliability` are the pure pieces it and the bench report use.
 """
 
@@ -54,13 +56,26 @@ class Logistic:
 
 @dataclass(frozen=True)
 class ModePair:
-    """The item and task models of one grounding mode."""
+    """The item and task models of one grounding mode, and optionally its item-kind model."""
 
     item: Logistic
     task: Logistic
+    kind: Logistic | None = None
+    """P(an item's grounding is on an object of its kind) from the item's features (None: not
+    fitted; files without it stay valid)."""
 
     def item_probability(self, features: np.ndarray) -> float:
         return self.item(features)
+
+    def kind_probability(self, features: np.ndarray) -> float | None:
+        """P(on an object of the item's kind), None without a kind model."""
+        return None if self.kind is None else self.kind(features)
+
+    def to_json(self) -> dict[str, Any]:
+        out = {"item": self.item.to_json(), "task": self.task.to_json()}
+        if self.kind is not None:
+            out["kind"] = self.kind.to_json()
+        return out
 
     def task_probability(self, step_probabilities: Sequence[float]) -> float:
         """P(all steps right) from the steps' probabilities (1 feature: their summed log)."""
@@ -84,10 +99,7 @@ class Calibration:
         return {
             "format": CALIBRATION_FORMAT,
             "features": list(FEATURES),
-            "models": {
-                k: {"item": m.item.to_json(), "task": m.task.to_json()}
-                for k, m in sorted(self.models.items())
-            },
+            "models": {k: m.to_json() for k, m in sorted(self.models.items())},
             "info": self.info,
         }
 
@@ -102,9 +114,11 @@ class Calibration:
         require(isinstance(obj.get("models"), dict), path, "'models' must be an object")
         for name, pair in obj["models"].items():
             require(isinstance(pair, dict), path, f"models.{name} must be an object")
-            parts = {}
-            for part, size in (("item", len(FEATURES)), ("task", 1)):
+            parts: dict[str, Logistic] = {}
+            for part, size in (("item", len(FEATURES)), ("task", 1), ("kind", len(FEATURES))):
                 m = pair.get(part)
+                if part == "kind" and m is None:
+                    continue  # optional (files before the kind model)
                 require(isinstance(m, dict), path, f"models.{name}.{part} must be an object")
                 w, b = m.get("weights"), m.get("bias")
                 require(
@@ -117,7 +131,9 @@ class Calibration:
                     f"models.{name}.{part} needs {size} finite weights and a finite bias",
                 )
                 parts[part] = Logistic(tuple(float(v) for v in w), float(b))
-            models[str(name)] = ModePair(item=parts["item"], task=parts["task"])
+            models[str(name)] = ModePair(
+                item=parts["item"], task=parts["task"], kind=parts.get("kind")
+            )
         info = obj.get("info", {})
         return cls(models=models, info=info if isinstance(info, dict) else {})
 
