@@ -5,7 +5,11 @@ were copied into it, the benchmark would measure lookup, not generalisation. A b
 or step, full suite) *leaks* when a knowledge text is
 
 - the same text once case, punctuation and blanks are ignored, or
-- a near-paraphrase: WordLlama cosine >= 0.95 AND Dice overlap of content-word stems >= 0.8.
+- a near-paraphrase: WordLlama cosine >= 0.95 AND Dice overlap of content-word stems >= 0.8,
+
+and a benchmark *task* text quotes the knowledge when it holds a knowledge text of three or more
+words verbatim (an alias "press a shirt" in the task "press a shirt for tomorrow": retrieval would
+match it word for word, whatever the rest of the task says).
 
 Why these thresholds: cosine alone cannot separate "switch on the lamp" from "switch off the lamp"
 (both near 1), and word overlap alone flags different steps that share a noun ("turn on the desk
@@ -107,4 +111,28 @@ def test_no_benchmark_text_is_in_the_knowledge_file(file):
         f"(src/ashita/backends/llm/knowledge/{file}) or the benchmark activities "
         f"(src/ashita/eval/data/activities.json) copy it; reword one side:\n{leaked}\n"
         f"closest benchmark/knowledge pairs:\n{report}"
+    )
+
+
+def _quoted(known: str, text: str) -> bool:
+    words = _normal(known).split()
+    return len(words) >= 3 and f" {' '.join(words)} " in f" {_normal(text)} "
+
+
+def test_quoting_by_hand():
+    assert _quoted("press a shirt", "Press a shirt for tomorrow.")
+    assert not _quoted("press a shirt", "press the shirts for tomorrow")
+    assert not _quoted("iron", "iron a shirt")  # under three words: a name, not a phrasing
+
+
+@pytest.mark.parametrize("file", KNOWLEDGE_FILES)
+def test_no_benchmark_task_quotes_the_knowledge_file(file):
+    cases = build_suite(quick=False, config=SuiteConfig(settings=(Setting.GT,)))
+    tasks = sorted({t.text for c in cases for t in c.tasks})
+    path = next(p for p in default_knowledge_paths() if p.name == file)
+    known = sorted(set(load_knowledge(path).all_texts()))
+    assert len(tasks) > 40 and len(known) > 100
+    quoted = [(k, t) for k in known for t in tasks if _quoted(k, t)]
+    assert not quoted, f"{len(quoted)} benchmark task(s) quote {file}: " + "; ".join(
+        f"{t!r} holds {k!r}" for k, t in quoted
     )
