@@ -69,6 +69,20 @@ def test_containment_picks_the_smallest_box():
     assert containing_objects(np.zeros((0, 3)), OBJECTS).tolist() == []
 
 
+def test_containment_prefers_the_box_the_grounding_overlaps_most():
+    couch = SceneObject(10, "couch", (0.0, 0.0, 0.45), (2.0, 0.9, 0.9), "living_room_1")
+    cushion = SceneObject(11, "pillow", (0.05, 0.0, 0.7), (0.2, 0.5, 0.5), "living_room_1")
+    objects = (couch, cushion)
+    centre = np.array([[0.0, 0.0, 0.5]])  # inside both boxes
+    assert containing_objects(centre, objects).tolist() == [11]  # no extent: the smallest box
+    assert containing_objects(centre, objects, np.array([[2.0, 0.9, 0.9]])).tolist() == [10]
+    assert containing_objects(centre, objects, np.array([[0.2, 0.4, 0.5]])).tolist() == [11]
+    couch_item = sub(
+        "s", Grounding(center=(0.0, 0.0, 0.5), extent=(2.0, 0.9, 0.9), radius=1.0, confidence=0.9)
+    )
+    assert subtask_objects(couch_item, objects) == frozenset({10})
+
+
 def test_grounding_scores_by_hand():
     predicted = TaskHierarchy(
         tasks=(

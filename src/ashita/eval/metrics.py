@@ -17,8 +17,9 @@ Grounding (tasks and subtasks given, one target object per subtask):
 
 Task analysis (only the task texts given):
   - an estimated subtask *grounds to* the set of objects that contain the centres of its grounded
-    items; a centre inside several boxes (a cup inside a cabinet) maps to the smallest box that holds
-    it, a centre inside none maps to nothing;
+    items; a centre inside several boxes (a cup inside a cabinet, a cushion on a couch) maps to the
+    one among them that overlaps the grounding's own box most (intersection over union; ties: the
+    smallest box), a centre inside none maps to nothing;
   - it is *correct* when that set equals the object set of a reference step of the same task (the
     step's one target) that no earlier estimated subtask of the task has claimed; each reference step
     is matched at most once, in the order of the estimated subtasks. A further subtask grounding to an
@@ -67,8 +68,16 @@ def points_in_boxes(points: np.ndarray, mins: np.ndarray, maxs: np.ndarray) -> n
     return np.all((points >= mins[None] - _EPS) & (points <= maxs[None] + _EPS), axis=2)
 
 
-def containing_objects(points: np.ndarray, objects: Sequence[SceneObject]) -> np.ndarray:
-    """(K,) id of the smallest object box holding each point, -1 where none does."""
+def containing_objects(
+    points: np.ndarray, objects: Sequence[SceneObject], extents: np.ndarray | None = None
+) -> np.ndarray:
+    """(K,) id of the object box holding each point, -1 where none does.
+
+    Among several boxes holding a point, the one whose box overlaps the point's own box (`extents`,
+    centred on the point) most, by intersection over union; without `extents`, or where the
+    overlaps tie, the smallest box. A couch grounding whose centre falls inside a cushion lying on
+    the couch is the couch; a cup grounding inside a cabinet is the cup.
+    """
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if len(objects) == 0 or len(points) == 0:
         return np.full(len(points), NO_OBJECT, dtype=np.int64)
@@ -76,6 +85,16 @@ def containing_objects(points: np.ndarray, objects: Sequence[SceneObject]) -> np
     inside = points_in_boxes(points, mins, maxs)
     volume = np.prod(maxs - mins, axis=1)
     ranked = np.where(inside, volume[None], np.inf)
+    if extents is not None:
+        half = np.abs(np.asarray(extents, dtype=np.float64).reshape(-1, 1, 3)) / 2
+        lo, hi = points[:, None] - half, points[:, None] + half
+        overlap = np.prod(
+            np.clip(np.minimum(hi, maxs[None]) - np.maximum(lo, mins[None]), 0.0, None), axis=2
+        )
+        own = np.prod(2 * half, axis=2)
+        iou = overlap / np.maximum(own + volume[None] - overlap, 1e-12)
+        top = np.where(inside, iou, -1.0).max(axis=1, keepdims=True)
+        ranked = np.where(inside & (iou >= top - 1e-9), ranked, np.inf)
     best = np.argmin(ranked, axis=1)
     return np.where(inside.any(axis=1), ids[best], NO_OBJECT)
 
@@ -316,7 +335,8 @@ def subtask_objects(
     if not groundings:
         return frozenset()
     centers = np.array([g.center for g in groundings], dtype=np.float64)
-    hits = containing_objects(centers, objects)
+    extents = np.array([g.extent for g in groundings], dtype=np.float64)
+    hits = containing_objects(centers, objects, extents)
     return frozenset(int(h) for h in hits if h != NO_OBJECT)
 
 
