@@ -180,3 +180,34 @@ def test_objects_that_serve_the_activity_get_their_own_steps(reasoner):
     assert "dishwasher" in targets and "sofa" not in targets
     off = OfflineReasoner(config=replace(reasoner.config, relevance_step=1.0))
     assert "dishwasher" not in [s["items"][0] for s in off.initial_steps("clear the table", scene)]
+
+
+def test_switching_particles_tell_on_from_off(reasoner):
+    from ashita.backends.llm.offline import _match_words
+
+    assert _match_words("turn on the light") != _match_words("turn off the lights")
+    assert _match_words("switch the lamp off") == _match_words("switch off the lamp")
+    names = [a.name for a in reasoner.knowledge.activities]
+    leave = names.index("leave the house")  # one of its steps: "turn off the lights"
+    on = reasoner.activity_scores("turn on the light")[leave]
+    off = reasoner.activity_scores("turn off the light")[leave]
+    assert off - on > 0.1 and on < reasoner.config.fit_threshold
+
+
+def test_a_general_kind_word_names_one_object(reasoner):
+    scene = ["dining table", "coffee table", "desk", "kitchen counter", "apple", "bed"]
+    steps = reasoner.decompose("put a chilled apple on the table", scene)
+    named = sorted(s["items"][0] for s in steps if s["relevance"] >= 1.0)
+    assert "apple" in named and len(named) == 2  # the apple and one table, not every table
+    assert set(named) - {"apple"} <= {"dining table", "coffee table", "desk", "kitchen counter"}
+
+
+def test_a_named_object_the_scene_lacks_is_reported_beside_a_fitting_activity(reasoner):
+    scene = ["microwave", "refrigerator", "plate", "kitchen counter", "sink", "kettle", "mug"]
+    task = "heat a potato in the microwave"
+    assert max(s for _, s in reasoner.retrieve(task)) >= reasoner.config.fit_threshold
+    items = [s["items"][0] for s in reasoner.initial_steps(task, scene)]
+    assert "microwave" in items and "potato" in items  # the potato, absent, keeps its name
+    # What a chosen activity uses only beside its targets is no object to fetch: the tea.
+    tea = reasoner.initial_steps("make a pot of tea with the kettle", scene)
+    assert "tea" not in [s["items"][0] for s in tea]

@@ -153,7 +153,7 @@ def _dice(query: frozenset[str], targets: Sequence[frozenset[str]]) -> np.ndarra
     return np.array([2.0 * len(query & t) / (len(query) + len(t)) if t else 0.0 for t in targets])
 
 
-_NOT_AN_OBJECT = frozenset("set watch match drink work lock collection".split())
+_NOT_AN_OBJECT = frozenset("set watch match drink work lock collection can".split())
 """Words that name an object kind but in task texts are mostly verbs or senses of no object ("set up
 the room" is no television set, "watch the match" no wristwatch)."""
 
@@ -164,9 +164,16 @@ the word overlap of a text match, so that "tidy the dining room" does not match 
 for sharing "room" (room names themselves stay: "clean the bathroom")."""
 
 
+_SWITCHED = re.compile(r"\b(?:turn|switch|power|flick)\w*\s+(?:[a-z]+\s+){0,3}?(on|off|up|down)\b")
+"""A switching verb and its particle ("turn off the lights", "switch the lamp on")."""
+
+
 def _match_words(text: str) -> frozenset[str]:
-    """Content words of `text` for a text match (`_match`): without `_PLACE_WORDS`."""
-    return _content(text) - _PLACE_WORDS
+    """Content words of `text` for a text match (`_match`): without `_PLACE_WORDS`, with the
+    particle of a switching verb as a word of its own ("~on", "~off"), so that "turn on the light"
+    no longer matches "turn off the lights" word for word (particles are stop words otherwise)."""
+    particles = {f"~{m}" for m in _SWITCHED.findall(text.lower())}
+    return (_content(text) - _PLACE_WORDS) | particles
 
 
 def _verb_first(words: Sequence[str]) -> bool:
@@ -532,7 +539,17 @@ class OfflineReasoner:
                 if len(steps) >= limit:
                     break
                 add(step)
-        missing = [] if chosen or not scene else self._missing_named(task, scene, scores)
+        # Objects the task names that the scene lacks get a step of their own (reported absent),
+        # unless a chosen activity uses them only beside its targets (the tea of "make tea":
+        # what the kettle and the mug are for, not an object to fetch).
+        props = {
+            i for a in chosen for sub in self._activities[a].subtasks for i in sub.items[1:]
+        } - {sub.items[0] for a in chosen for sub in self._activities[a].subtasks}
+        missing = (
+            [s for s in self._missing_named(task, scene, scores) if s["items"][0] not in props]
+            if scene
+            else []
+        )
         for step in missing:
             add(step)
         if len(steps) < limit:
@@ -624,8 +641,9 @@ class OfflineReasoner:
         least: float = -np.inf,
     ) -> str:
         """A step acting on the object `name`: the known step on its item that fits the task best
-        (`scores`: activity matches, `step_fit`: subtask matches), its object renamed; "use the X"
-        when none reads true in the scene or none's activity matches the task at least `least`."""
+        (its activity's match in `scores` plus its own match in `step_fit`), its object renamed;
+        "use the X" when none reads true in the scene or none's activity matches the task at
+        least `least`."""
         item = self.resolve_item(name)
         candidates = [
             j
@@ -641,9 +659,7 @@ class OfflineReasoner:
             ]
         if not candidates:
             return f"use the {_readable(name)}"
-        fit = [
-            float(scores[self._act_of_subtask[j]]) + 0.3 * float(step_fit[j]) for j in candidates
-        ]
+        fit = [float(scores[self._act_of_subtask[j]]) + float(step_fit[j]) for j in candidates]
         sub = self._subtasks[candidates[int(np.argmax(fit))]]
         return re.sub(rf"\b{re.escape(sub.items[0])}\b", _readable(name), sub.description)
 
@@ -712,13 +728,21 @@ class OfflineReasoner:
         # table") does not make every object of the kind named (not the desk, not the coffee table).
         by_name = {kind_of(n) for n in pool if _content(n) and _content(n) <= words}
         task_kinds = _kinds_in(task) - by_name
+        # A kind the task names by its general word ("put the apple on the table") is one object
+        # of that kind, the scene name closest to the task (the dining table), not every table,
+        # desk and counter.
+        chosen_for_kind = set()
+        for kind in sorted(task_kinds):
+            of_kind = [k for k, n in enumerate(pool) if _names_kind(n, frozenset({kind}))]
+            if of_kind:
+                chosen_for_kind.add(max(of_kind, key=lambda k: (float(cosine[k]), -k)))
         relevance = []
         for k, name in enumerate(pool):
             item = self.resolve_item(name)
             in_text = (
                 (bool(_content(name)) and _content(name) <= words)
                 or (item is not None and item in named)
-                or _names_kind(name, task_kinds)
+                or k in chosen_for_kind
             )
             known = 0.0
             if item is not None:
