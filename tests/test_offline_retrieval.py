@@ -211,3 +211,11 @@ def test_a_named_object_the_scene_lacks_is_reported_beside_a_fitting_activity(re
     # What a chosen activity uses only beside its targets is no object to fetch: the tea.
     tea = reasoner.initial_steps("make a pot of tea with the kettle", scene)
     assert "tea" not in [s["items"][0] for s in tea]
+
+
+def test_no_activity_agrees_with_a_stand_in_for_a_named_absent_object(reasoner):
+    scene = ["book", "bookshelf", "couch", "pillow", "blanket", "coffee table", "remote control"]
+    task = "pick up the phone"
+    assert max(s for _, s in reasoner.retrieve(task)) < reasoner.config.fit_threshold
+    steps = reasoner.initial_steps(task, scene)
+    assert [s["items"][0] for s in steps] == ["phone"]  # absent, named; no tidying steps

@@ -519,8 +519,13 @@ class OfflineReasoner:
                 ):
                     break
             chosen.append(a)
-        if not chosen and scene:
-            # The object most relevant to the task, however weakly (as the last resort below).
+        named_absent = bool(scene) and any(
+            self.scene_name(item, scene) is None for item in self.mentioned_items(task)
+        )
+        if not chosen and scene and not named_absent:
+            # The object most relevant to the task, however weakly (as the last resort below);
+            # not when the task names an object the scene lacks: the most relevant object left
+            # then stands in for it, and an activity agreeing with a stand-in is no evidence.
             top = decomposed()[:1] or most_relevant_step()
             chosen = (
                 self._agreeing_activity(scene, order, scores, top[0]["items"][0]) if top else []
