@@ -219,3 +219,23 @@ def test_no_activity_agrees_with_a_stand_in_for_a_named_absent_object(reasoner):
     assert max(s for _, s in reasoner.retrieve(task)) < reasoner.config.fit_threshold
     steps = reasoner.initial_steps(task, scene)
     assert [s["items"][0] for s in steps] == ["phone"]  # absent, named; no tidying steps
+
+
+def test_a_task_that_is_one_known_step_gets_that_step(reasoner):
+    scene = ["curtain", "bed", "pillow", "blanket", "toothbrush", "sink", "ceiling lamp", "lamp"]
+    steps = reasoner.initial_steps("close the curtains", scene)
+    assert [s["items"][0] for s in steps] == ["curtain"]  # not the whole bedtime routine
+    from dataclasses import replace
+
+    whole = OfflineReasoner(config=replace(reasoner.config, step_match_is_step=False))
+    assert len(whole.initial_steps("close the curtains", scene)) > 1
+
+
+def test_named_objects_suffice_for_an_explicit_instruction(reasoner):
+    scene = ["cup", "coffee machine", "washing machine", "sink", "kitchen counter", "bed"]
+    targets = [
+        s["items"][0]
+        for s in reasoner.initial_steps("put a clean mug in the coffee machine", scene)
+    ]
+    assert "coffee machine" in targets and "cup" in targets
+    assert "washing machine" not in targets and "bed" not in targets

@@ -107,6 +107,13 @@ class OfflineConfig:
     decompose_min_relevance: float = 0.4
     """Least relevance of a scene object to the task for `decompose` to make a step of it."""
     relevance_step: float = 0.6
+    step_match_is_step: bool = True
+    """A task that matches one of an activity's steps better than the activity's names ("close the
+    curtains": a step of the bedtime routine) gets that step, not the whole activity: no further
+    activities, serving objects or merely relevant objects fill it up to `min_steps`."""
+    named_suffice: bool = True
+    """A task that names objects the scene holds ("put a clean mug in the coffee machine") gets no
+    steps on objects that are merely relevant to it (the washing machine for "machine")."""
     """With the scene's objects given, an object the knowledge lists as serving a chosen activity
     at least this much (its `relevance` table: the cup for making coffee) gets a step of its own
     when the budget allows. 1.0 turns this off."""
@@ -301,13 +308,19 @@ class OfflineReasoner:
 
     def activity_scores(self, text: str) -> np.ndarray:
         """(n_activities,) match of `text` to each activity (its names, or its best subtask)."""
+        by_name, by_step = self._activity_matches(text)
+        return np.maximum(by_name, by_step) * self._act_weight
+
+    def _activity_matches(self, text: str) -> tuple[np.ndarray, np.ndarray]:
+        """(n_activities,) twice: the match of `text` to each activity's names, and
+        `subtask_to_activity` times its match to the activity's best subtask."""
         self._build()
         variant = self._match(text, self._variant_emb, self._variant_words)
-        scores = np.full(len(self._activities), -np.inf)
-        np.maximum.at(scores, self._act_of_variant_arr, variant)
+        by_name = np.full(len(self._activities), -np.inf)
+        np.maximum.at(by_name, self._act_of_variant_arr, variant)
         by_subtask = np.full(len(self._activities), -np.inf)
         np.maximum.at(by_subtask, self._act_of_subtask, self.subtask_scores(text))
-        return np.maximum(scores, self.config.subtask_to_activity * by_subtask) * self._act_weight
+        return by_name, self.config.subtask_to_activity * by_subtask
 
     def subtask_scores(self, text: str) -> np.ndarray:
         """(n_subtasks,) match of `text` to each known subtask description."""
@@ -502,6 +515,12 @@ class OfflineReasoner:
             steps.append(step)
             return True
 
+        by_name, by_step = self._activity_matches(task)
+        # The task matches one of the best activity's steps better than the activity itself
+        # ("close the curtains", a step of the bedtime routine): it asks for that step, so the
+        # routine's other steps, its serving objects and further activities stay out.
+        one_step = cfg.step_match_is_step and by_step[order[0]] > by_name[order[0]]
+        enough = 1 if one_step else cfg.min_steps
         chosen: list[int] = []
         for rank, a in enumerate(order):
             # The best activity must fit; the others join by their share of its match (below).
@@ -515,13 +534,15 @@ class OfflineReasoner:
                         for c in chosen
                         for s in self._activities[c].subtasks
                     )
-                    >= cfg.min_steps
+                    >= enough
                 ):
                     break
             chosen.append(a)
-        named_absent = bool(scene) and any(
-            self.scene_name(item, scene) is None for item in self.mentioned_items(task)
+        in_scene = (
+            [self.scene_name(item, scene) for item in self.mentioned_items(task)] if scene else []
         )
+        named_absent = any(name is None for name in in_scene)
+        named_present = any(name is not None for name in in_scene)
         if not chosen and scene and not named_absent:
             # The object most relevant to the task, however weakly (as the last resort below);
             # not when the task names an object the scene lacks: the most relevant object left
@@ -531,15 +552,22 @@ class OfflineReasoner:
                 self._agreeing_activity(scene, order, scores, top[0]["items"][0]) if top else []
             )
         quota = -(-limit // max(len(chosen), 1))  # ceil split between merged activities
+        step_fit = self.subtask_scores(task)
         for a in chosen:
             taken = 0
-            for sub in self._activities[a].subtasks:
+            subs = self._activities[a].subtasks
+            if cfg.step_match_is_step and by_step[a] > by_name[a]:
+                # Matched through a step: that step (and any as good), not the whole activity.
+                mine = np.flatnonzero(self._act_of_subtask == a)
+                best_fit = float(step_fit[mine].max())
+                subs = [self._subtasks[j] for j in mine if step_fit[j] >= best_fit - cfg.tie_margin]
+            for sub in subs:
                 if taken >= quota:
                     break
                 step = self._fit_step(sub, scene)
                 if step is not None and add(step):
                     taken += 1
-        if chosen and scene and len(steps) < limit:
+        if chosen and scene and len(steps) < limit and not one_step:
             for step in self._serving_steps(task, chosen, scene, scores):
                 if len(steps) >= limit:
                     break
@@ -564,9 +592,9 @@ class OfflineReasoner:
             for step in decomposed():
                 if len(steps) >= limit:
                     break
-                if (missing or len(steps) >= cfg.min_steps) and step[
-                    "relevance"
-                ] < cfg.fill_relevance:
+                if (
+                    missing or (cfg.named_suffice and named_present) or len(steps) >= enough
+                ) and step["relevance"] < cfg.fill_relevance:
                     break
                 add(step)
         if not steps and scene:
