@@ -107,6 +107,9 @@ class OfflineConfig:
     decompose_min_relevance: float = 0.4
     """Least relevance of a scene object to the task for `decompose` to make a step of it."""
     relevance_step: float = 0.6
+    """With the scene's objects given, an object the knowledge lists as serving a chosen activity
+    at least this much (its `relevance` table: the cup for making coffee) gets a step of its own
+    when the budget allows. 1.0 turns this off."""
     step_match_is_step: bool = True
     """A task that matches one of an activity's steps better than the activity's names ("close the
     curtains": a step of the bedtime routine) gets that step, not the whole activity: no further
@@ -114,9 +117,6 @@ class OfflineConfig:
     named_suffice: bool = True
     """A task that names objects the scene holds ("put a clean mug in the coffee machine") gets no
     steps on objects that are merely relevant to it (the washing machine for "machine")."""
-    """With the scene's objects given, an object the knowledge lists as serving a chosen activity
-    at least this much (its `relevance` table: the cup for making coffee) gets a step of its own
-    when the budget allows. 1.0 turns this off."""
 
     def __post_init__(self) -> None:
         for name in ("embedding_weight", "subtask_to_activity", "merge_ratio", "tie_margin",
