@@ -111,8 +111,9 @@ class OfflineConfig:
     at least this much (its `relevance` table: the cup for making coffee) gets a step of its own
     when the budget allows. 1.0 turns this off."""
     step_match_is_step: bool = True
-    """A task that matches one of an activity's steps better than the activity's names ("close the
-    curtains": a step of the bedtime routine) gets that step, not the whole activity: no further
+    """A task that matches one of an activity's steps better than the activity's names (the step's
+    own match, before `subtask_to_activity`; "close the curtains": a step of the bedtime routine)
+    gets that step, not the whole activity: no further
     activities, serving objects or merely relevant objects fill it up to `min_steps`."""
     named_suffice: bool = True
     """A task that names objects the scene holds ("put a clean mug in the coffee machine") gets no
@@ -516,10 +517,13 @@ class OfflineReasoner:
             return True
 
         by_name, by_step = self._activity_matches(task)
-        # The task matches one of the best activity's steps better than the activity itself
-        # ("close the curtains", a step of the bedtime routine): it asks for that step, so the
-        # routine's other steps, its serving objects and further activities stay out.
-        one_step = cfg.step_match_is_step and by_step[order[0]] > by_name[order[0]]
+        # The task matches one of the best activity's steps (undiscounted) better than the
+        # activity's names ("close the curtains", a step of the bedtime routine): it asks for that
+        # step, so the routine's other steps, its serving objects and further activities stay out.
+        one_step = (
+            cfg.step_match_is_step
+            and by_step[order[0]] / cfg.subtask_to_activity > by_name[order[0]]
+        )
         enough = 1 if one_step else cfg.min_steps
         chosen: list[int] = []
         for rank, a in enumerate(order):
@@ -556,7 +560,7 @@ class OfflineReasoner:
         for a in chosen:
             taken = 0
             subs = self._activities[a].subtasks
-            if cfg.step_match_is_step and by_step[a] > by_name[a]:
+            if cfg.step_match_is_step and by_step[a] / cfg.subtask_to_activity > by_name[a]:
                 # Matched through a step: that step (and any as good), not the whole activity.
                 mine = np.flatnonzero(self._act_of_subtask == a)
                 best_fit = float(step_fit[mine].max())
