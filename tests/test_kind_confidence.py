@@ -142,8 +142,10 @@ def test_pipeline_items_carry_the_shipped_kind_probability(analysed):
     assert items
     for item in items:
         ev = result.assessment.evidence[item.id]
-        assert item.grounding.kind_confidence == pytest.approx(model.kind(ev.features()))
-        assert item.grounding.confidence == pytest.approx(model.item(ev.features()))
+        p_kind, p_right = model.kind(ev.features()), model.item(ev.features())
+        # On the right object is on its kind: the kind probability is never the lower one.
+        assert item.grounding.kind_confidence == pytest.approx(max(p_kind, p_right))
+        assert item.grounding.confidence == pytest.approx(p_right)
     for task in result.hierarchy.tasks:
         assert task.grounding is None or task.grounding.kind_confidence is None
         for sub in task.subtasks:
@@ -174,7 +176,8 @@ def test_assess_sets_kind_confidence_only_with_a_kind_model(analysed):
     for item_id in kept:
         g = with_kind.scene.groundings[item_id]
         match = with_kind.evidence[item_id].kind_match
-        assert g.kind_confidence == pytest.approx(1 / (1 + np.exp(-(2.0 * match + 0.5))))
+        logistic = 1 / (1 + np.exp(-(2.0 * match + 0.5)))
+        assert g.kind_confidence == pytest.approx(max(logistic, g.confidence))
     for entity, g in with_kind.scene.groundings.items():
         if entity not in item_ids:  # subtasks and tasks keep P(right) only
             assert g.kind_confidence is None
@@ -185,6 +188,25 @@ def test_assess_sets_kind_confidence_only_with_a_kind_model(analysed):
     assert {k: replace(g, kind_confidence=None) for k, g in with_kind.scene.groundings.items()} == (
         without.scene.groundings
     )
+
+
+def test_kind_confidence_is_never_below_the_right_object_probability(analysed):
+    encoder, case, result = analysed
+    low = Logistic((0.0,) * len(FEATURES), -8.0)  # a kind model that says "hardly ever"
+    out = assess_groundings(
+        result.scene,
+        result.hierarchy,
+        case.primitives,
+        encoder,
+        WordBank.build(encoder),
+        AbsenceConfig(),
+        calibration=Calibration(models={"context": _pair(low)}),
+        strategy="context",
+    )
+    item_ids = {i.id for _, _, i in result.hierarchy.items()}
+    kept = [out.scene.groundings[i] for i in out.scene.groundings if i in item_ids]
+    assert kept and all(g.kind_confidence == pytest.approx(g.confidence) for g in kept)
+    assert any(g.confidence > 0.01 for g in kept)  # the floor did lift them
 
 
 def test_report_items_use_kind_confidence_when_present(analysed):

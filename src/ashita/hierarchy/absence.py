@@ -376,7 +376,9 @@ def assess_groundings(
             # evidence[item_id] is about the primitive the item is grounded on (moved ones: alt)
             kind = model.kind_probability(evidence[item_id].features()) if model else None
             if kind is not None:
-                kind_probability[item_id] = float(kind)
+                # On the right object is on an object of its kind: never less likely.
+                kind = max(float(kind), float(p))
+                kind_probability[item_id] = kind
             groundings[item_id] = replace(
                 groundings[item_id], confidence=float(p), kind_confidence=kind
             )
