@@ -239,3 +239,17 @@ def test_named_objects_suffice_for_an_explicit_instruction(reasoner):
     ]
     assert "coffee machine" in targets and "cup" in targets
     assert "washing machine" not in targets and "bed" not in targets
+
+
+def test_landmarks_say_where_not_what(reasoner):
+    assert reasoner.without_landmarks("turn on the lamp by the couch") == "turn on the lamp"
+    assert reasoner.without_landmarks("put the book next to the coffee table") == "put the book"
+    assert reasoner.without_landmarks("stand by") == "stand by"  # no object after it
+    assert reasoner.acted_on_items("put the cup in the sink") == ["cup", "sink"]
+    scene = ["lamp", "couch", "pillow", "coffee table", "television", "bed"]
+    steps = reasoner.initial_steps("turn on the lamp by the couch", scene)
+    assert [s["items"][0] for s in steps] == ["lamp"]
+    assert steps[0]["description"].startswith("turn on the lamp")  # not "dim the lamp"
+    # A short command on the one object it names is that object's step, in its own words.
+    absent = reasoner.initial_steps("pick up the phone", scene)
+    assert [(s["description"], s["items"]) for s in absent] == [("pick up the phone", ["phone"])]

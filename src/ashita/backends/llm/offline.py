@@ -118,6 +118,10 @@ class OfflineConfig:
     named_suffice: bool = True
     """A task that names objects the scene holds ("put a clean mug in the coffee machine") gets no
     steps on objects that are merely relevant to it (the washing machine for "machine")."""
+    own_words_step: int = 3
+    """A command of at most this many content words acting on the one object it names ("turn on
+    the lamp by the couch") gives that object's step in the command's own words (its room
+    adjuncts left out) instead of a known step's ("dim the lamp"); 0 turns this off."""
 
     def __post_init__(self) -> None:
         for name in ("embedding_weight", "subtask_to_activity", "merge_ratio", "tie_margin",
@@ -133,6 +137,7 @@ class OfflineConfig:
         checks.integer("retrieve", self.retrieve, 1, 1000)
         checks.integer("support_items", self.support_items, 0, 1000)
         checks.integer("min_steps", self.min_steps, 0, 1000)
+        checks.integer("own_words_step", self.own_words_step, 0, 1000)
         if not isinstance(self.confident_match, (tuple, list)) or len(self.confident_match) != 2:
             raise ConfigError(f"confident_match must be two numbers, got {self.confident_match!r}")
         low, high = self.confident_match
@@ -171,6 +176,14 @@ _PLACE_WORDS = frozenset({_stem("room"), *(_stem(w) for w in ROOM_MODIFIERS)})
 the word overlap of a text match, so that "tidy the dining room" does not match "tidy your room"
 for sharing "room" (room names themselves stay: "clean the bathroom")."""
 
+
+_LANDMARK = tuple(
+    tuple(p.split())
+    for p in ("next to", "close to", "in front of", "by", "near", "beside", "behind", "opposite")
+)
+"""Locative prepositions: the object after them says where another one is."""
+_DETERMINERS = frozenset("the a an my your our their his her this that".split())
+_LETTERS_ONLY = re.compile(r"[a-z]+")
 
 _SWITCHED = re.compile(r"\b(?:turn|switch|power|flick)\w*\s+(?:[a-z]+\s+){0,3}?(on|off|up|down)\b")
 """A switching verb and its particle ("turn off the lights", "switch the lamp on")."""
@@ -368,6 +381,40 @@ class OfflineReasoner:
         found.sort()
         return list(dict.fromkeys(item for _, item in found))
 
+    def _short_command(self, task: str) -> bool:
+        """At most `own_words_step` content words once landmarks are left out."""
+        return 0 < len(_content(self.without_landmarks(task))) <= self.config.own_words_step
+
+    def acted_on_items(self, text: str) -> list[str]:
+        """`mentioned_items` of `text` but for landmarks: an object named only to say where
+        another one is ("turn on the lamp *by the couch*") is not acted on."""
+        return self.mentioned_items(self.without_landmarks(text))
+
+    def without_landmarks(self, text: str) -> str:
+        """`text` without its landmark phrases: a locative preposition ("by", "next to", "near",
+        ...), a determiner, and the object name after it (two words when they name an object)."""
+        self._build()
+        words = _LETTERS_ONLY.findall(text.lower())
+        out: list[str] = []
+        k = 0
+        while k < len(words):
+            prep = next((p for p in _LANDMARK if words[k : k + len(p)] == list(p)), None)
+            if prep is None:
+                out.append(words[k])
+                k += 1
+                continue
+            j = k + len(prep)
+            if j < len(words) and words[j] in _DETERMINERS:
+                j += 1
+            two = " ".join(words[j : j + 2])
+            span = 2 if j + 1 < len(words) and two in self._names else 1
+            if j >= len(words) or (span == 1 and words[j] not in self._names):
+                out.extend(words[k:j])  # no object after it: keep the words
+                k = j
+                continue
+            k = j + span
+        return " ".join(out)
+
     # ---------------------------------------------------------------- answers
 
     def answer(self, query: Query) -> str:
@@ -543,7 +590,7 @@ class OfflineReasoner:
                     break
             chosen.append(a)
         in_scene = (
-            [self.scene_name(item, scene) for item in self.mentioned_items(task)] if scene else []
+            [self.scene_name(item, scene) for item in self.acted_on_items(task)] if scene else []
         )
         named_absent = any(name is None for name in in_scene)
         named_present = any(name is not None for name in in_scene)
@@ -622,11 +669,15 @@ class OfflineReasoner:
         so grounding reports it absent instead of acting on a look-alike."""
         steps = []
         fit = self.subtask_scores(task)
-        for item in self.mentioned_items(task):
+        acted = self.acted_on_items(task)
+        for item in acted:
             if self.scene_name(item, scene) is not None:
                 continue
-            # A known step on it reads right only when its activity matches the task.
-            description = self._describe(item, None, scores, fit, self.config.agree_threshold)
+            if len(acted) == 1 and self._short_command(task):
+                description = strip_location(task)  # "pick up the phone": the command itself
+            else:
+                # A known step on it reads right only when its activity matches the task.
+                description = self._describe(item, None, scores, fit, self.config.agree_threshold)
             steps.append({"description": description, "items": [item], "activity": ""})
         return steps
 
@@ -735,7 +786,7 @@ class OfflineReasoner:
         the known step that fits the task best among those acting on it ("use the X" when none)."""
         self._build()
         cfg = self.config
-        named = self.mentioned_items(task)
+        named = self.acted_on_items(task)
         pool = (
             list(scene)
             if scene is not None
@@ -758,13 +809,14 @@ class OfflineReasoner:
         task_emb = self._encode([task])[0]
         pool_emb = self._encode([_readable(n) for n in pool])
         cosine = pool_emb @ task_emb
-        words = _content(task)
+        acted = self.without_landmarks(task)
+        words = _content(acted)
         from ashita.text.kinds import kind_of
 
         # A kind the task names through an object the scene holds by that very name ("the dining
         # table") does not make every object of the kind named (not the desk, not the coffee table).
         by_name = {kind_of(n) for n in pool if _content(n) and _content(n) <= words}
-        task_kinds = _kinds_in(task) - by_name
+        task_kinds = _kinds_in(acted) - by_name
         # A kind the task names by its general word ("put the apple on the table") is one object
         # of that kind, the scene name closest to the task (the dining table), not every table,
         # desk and counter.
@@ -788,13 +840,20 @@ class OfflineReasoner:
             relevance.append(max(1.0 if in_text else 0.0, 0.5 * known + 0.5 * float(cosine[k])))
         ranked = sorted(range(len(pool)), key=lambda k: (-relevance[k], pool[k]))
         step_fit = self.subtask_scores(task)
+        # A short command acting on one object it names ("turn on the lamp by the couch") is
+        # that object's step, in the task's own words.
+        own = [k for k in range(len(pool)) if relevance[k] >= 1.0]
+        own_words = self._short_command(task) and len(own) == 1
         steps: list[dict] = []
         for k in ranked[: cfg.max_subtasks]:
             least = cfg.decompose_min_relevance if min_relevance is None else min_relevance
             if relevance[k] < least:
                 break
             name = pool[k]
-            description = self._describe(name, scene, scores, step_fit)
+            if own_words and k == own[0]:
+                description = strip_location(task)
+            else:
+                description = self._describe(name, scene, scores, step_fit)
             steps.append(
                 {
                     "description": description,
