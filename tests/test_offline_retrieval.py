@@ -194,6 +194,19 @@ def test_switching_particles_tell_on_from_off(reasoner):
     assert off - on > 0.1 and on < reasoner.config.fit_threshold
 
 
+def test_only_a_switching_verb_has_a_particle():
+    from ashita.backends.llm.offline import _match_words
+
+    def particles(text):
+        return sorted(w for w in _match_words(text) if w.startswith("~"))
+
+    assert particles("switched the lamp off") == ["~off"]
+    assert particles("she turns on the tv") == ["~on"]
+    # words that merely begin like a switching verb have no particle
+    assert particles("put the turnips on the plate") == []
+    assert particles("set the powerful fan down") == []
+
+
 def test_a_general_kind_word_names_one_object(reasoner):
     scene = ["dining table", "coffee table", "desk", "kitchen counter", "apple", "bed"]
     steps = reasoner.decompose("put a chilled apple on the table", scene)

@@ -185,8 +185,11 @@ _LANDMARK = tuple(
 _DETERMINERS = frozenset("the a an my your our their his her this that".split())
 _LETTERS_ONLY = re.compile(r"[a-z]+")
 
-_SWITCHED = re.compile(r"\b(?:turn|switch|power|flick)\w*\s+(?:[a-z]+\s+){0,3}?(on|off|up|down)\b")
-"""A switching verb and its particle ("turn off the lights", "switch the lamp on")."""
+_SWITCHED = re.compile(
+    r"\b(?:turn|switch|power|flick)(?:s|es|ed|ing)?\s+(?:[a-z]+\s+){0,3}?(on|off|up|down)\b"
+)
+"""A switching verb (any of its forms, not another word it begins: no "turnips on the plate") and
+its particle ("turn off the lights", "switch the lamp on")."""
 
 
 def _match_words(text: str) -> frozenset[str]:
