@@ -244,6 +244,21 @@ def test_a_task_that_is_one_known_step_gets_that_step(reasoner):
     assert len(whole.initial_steps("close the curtains", scene)) > 1
 
 
+def test_one_step_tasks_do_not_depend_on_the_subtask_discount(reasoner):
+    import warnings
+    from dataclasses import replace
+
+    # "the step's own match, before `subtask_to_activity`": also when that discount is 0 (the
+    # activity then matches by its names alone), with no division by it
+    scene = ["kitchen counter", "sink", "stove", "sponge", "refrigerator", "trash can"]
+    for discount in (0.0, reasoner.config.subtask_to_activity):
+        r = OfflineReasoner(config=replace(reasoner.config, subtask_to_activity=discount))
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", RuntimeWarning)
+            steps = r.initial_steps("wipe the kitchen counter", scene)
+        assert [s["items"][0] for s in steps] == ["kitchen counter"], discount
+
+
 def test_named_objects_suffice_for_an_explicit_instruction(reasoner):
     scene = ["cup", "coffee machine", "washing machine", "sink", "kitchen counter", "bed"]
     targets = [

@@ -326,18 +326,18 @@ class OfflineReasoner:
     def activity_scores(self, text: str) -> np.ndarray:
         """(n_activities,) match of `text` to each activity (its names, or its best subtask)."""
         by_name, by_step = self._activity_matches(text)
-        return np.maximum(by_name, by_step) * self._act_weight
+        return np.maximum(by_name, self.config.subtask_to_activity * by_step) * self._act_weight
 
     def _activity_matches(self, text: str) -> tuple[np.ndarray, np.ndarray]:
-        """(n_activities,) twice: the match of `text` to each activity's names, and
-        `subtask_to_activity` times its match to the activity's best subtask."""
+        """(n_activities,) twice: the match of `text` to each activity's names, and its match to
+        the activity's best subtask (undiscounted: before `subtask_to_activity`)."""
         self._build()
         variant = self._match(text, self._variant_emb, self._variant_words)
         by_name = np.full(len(self._activities), -np.inf)
         np.maximum.at(by_name, self._act_of_variant_arr, variant)
         by_subtask = np.full(len(self._activities), -np.inf)
         np.maximum.at(by_subtask, self._act_of_subtask, self.subtask_scores(text))
-        return by_name, self.config.subtask_to_activity * by_subtask
+        return by_name, by_subtask
 
     def subtask_scores(self, text: str) -> np.ndarray:
         """(n_subtasks,) match of `text` to each known subtask description."""
@@ -570,10 +570,7 @@ class OfflineReasoner:
         # The task matches one of the best activity's steps (undiscounted) better than the
         # activity's names ("close the curtains", a step of the bedtime routine): it asks for that
         # step, so the routine's other steps, its serving objects and further activities stay out.
-        one_step = (
-            cfg.step_match_is_step
-            and by_step[order[0]] / cfg.subtask_to_activity > by_name[order[0]]
-        )
+        one_step = cfg.step_match_is_step and by_step[order[0]] > by_name[order[0]]
         enough = 1 if one_step else cfg.min_steps
         chosen: list[int] = []
         for rank, a in enumerate(order):
@@ -610,7 +607,7 @@ class OfflineReasoner:
         for a in chosen:
             taken = 0
             subs = self._activities[a].subtasks
-            if cfg.step_match_is_step and by_step[a] / cfg.subtask_to_activity > by_name[a]:
+            if cfg.step_match_is_step and by_step[a] > by_name[a]:
                 # Matched through a step: that step (and any as good), not the whole activity.
                 mine = np.flatnonzero(self._act_of_subtask == a)
                 best_fit = float(step_fit[mine].max())
