@@ -215,6 +215,20 @@ def test_a_general_kind_word_names_one_object(reasoner):
     assert set(named) - {"apple"} <= {"dining table", "coffee table", "desk", "kitchen counter"}
 
 
+def test_an_object_named_by_the_tasks_words_is_not_every_object_resolving_to_it(reasoner):
+    # "bathroom counter" resolves to the known item "kitchen counter" (head noun "counter")
+    assert reasoner.resolve_item("bathroom counter") == reasoner.resolve_item("kitchen counter")
+    scene = ["kitchen counter", "bathroom counter", "sink", "sponge", "stove", "mirror"]
+    steps = reasoner.decompose("wipe the kitchen counter", scene)
+    named = [s["items"][0] for s in steps if s["relevance"] >= 1.0]  # the task names them
+    assert named == ["kitchen counter"]
+    steps = reasoner.initial_steps("wipe the kitchen counter", scene)
+    assert [s["items"][0] for s in steps] == ["kitchen counter"]
+    # without the scene's object of that very name, the one resolving to it still stands in
+    other = reasoner.decompose("wipe the kitchen counter", scene[1:])
+    assert [s["items"][0] for s in other if s["relevance"] >= 1.0] == ["bathroom counter"]
+
+
 def test_a_named_object_the_scene_lacks_is_reported_beside_a_fitting_activity(reasoner):
     scene = ["microwave", "refrigerator", "plate", "kitchen counter", "sink", "kettle", "mug"]
     task = "heat a potato in the microwave"

@@ -817,6 +817,12 @@ class OfflineReasoner:
         # table") does not make every object of the kind named (not the desk, not the coffee table).
         by_name = {kind_of(n) for n in pool if _content(n) and _content(n) <= words}
         task_kinds = _kinds_in(acted) - by_name
+        # Likewise a known item the task names that the scene holds by the task's own words ("wipe
+        # the kitchen counter") is that object, not every scene object whose name resolves to the
+        # same item (the bathroom counter, by its head noun "counter").
+        named_by_name = {
+            self.resolve_item(n) for n in pool if _content(n) and _content(n) <= words
+        } - {None}
         # A kind the task names by its general word ("put the apple on the table") is one object
         # of that kind, the scene name closest to the task (the dining table), not every table,
         # desk and counter.
@@ -830,7 +836,7 @@ class OfflineReasoner:
             item = self.resolve_item(name)
             in_text = (
                 (bool(_content(name)) and _content(name) <= words)
-                or (item is not None and item in named)
+                or (item is not None and item in named and item not in named_by_name)
                 or k in chosen_for_kind
             )
             known = 0.0
