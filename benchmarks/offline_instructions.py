@@ -2,8 +2,11 @@
 style of published instruction datasets (ALFRED-like "put a clean mug in the coffee machine",
 VirtualHome-like "turn off the tv"), not the benchmark's indirect requests.
 
-The instructions below were written for this check (not taken from the benchmark, not in the
-knowledge files: `tests/test_offline_retrieval.py` checks both). Each lists the objects a right
+The instructions below were written for this check, not taken from the benchmark
+(`tests/test_offline_retrieval.py` checks that none is a task or step text of the reported or the
+dev suite). Nine of them are knowledge texts word for word (activity names, aliases or steps:
+"close the curtains", "make the bed", "turn on the oven", ...; 6 development, 3 held apart), so
+for those this measures lookup and what is built on it. Each lists the objects a right
 answer must act on (`need`, scene names) and those it may also act on (`may`); an object the task
 names that the scene lacks must come back as a step of its own under its name (or a synonym the
 knowledge lists: reported absent), never be replaced by something else. Over one fixed household scene, prints:

@@ -23,6 +23,13 @@ retrieval = importlib.util.module_from_spec(_SPEC)
 _SPEC.loader.exec_module(retrieval)
 
 
+_SPEC_INSTR = importlib.util.spec_from_file_location(
+    "offline_instructions", Path(__file__).parents[1] / "benchmarks" / "offline_instructions.py"
+)
+instructions = importlib.util.module_from_spec(_SPEC_INSTR)
+_SPEC_INSTR.loader.exec_module(instructions)
+
+
 @pytest.fixture(scope="module")
 def reasoner():
     return OfflineReasoner()
@@ -38,6 +45,23 @@ def test_held_apart_phrasings_are_neither_knowledge_nor_benchmark():
     bench = {_normal(t.text) for case in build_suite(quick=True, config=config) for t in case.tasks}
     for text, _ in retrieval.PHRASINGS:
         assert _normal(text) not in known and _normal(text) not in bench, text
+
+
+def test_explicit_instructions_are_no_benchmark_text():
+    config = SuiteConfig(settings=(Setting.GT,))
+    bench = {
+        _normal(text)
+        for seed in (0, 1)  # the reported suite and the dev suite
+        for case in build_suite(quick=False, seed=seed, config=config)
+        for task in case.tasks
+        for text in (task.text, *(step.text for step in task.steps))
+    }
+    cases = (*instructions.INSTRUCTIONS, *instructions.HELD_APART)
+    assert len(cases) == 45 and len(bench) > 100
+    assert [text for text, *_ in cases if _normal(text) in bench] == []
+    # The module says which of them the knowledge holds word for word: nine.
+    known = {_normal(t) for t in load_knowledge().all_texts()}
+    assert sum(_normal(text) in known for text, *_ in cases) == 9, "update the module docstring"
 
 
 def test_retrieval_on_held_apart_phrasings(reasoner):
