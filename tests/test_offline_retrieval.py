@@ -311,6 +311,9 @@ def test_landmarks_say_where_not_what(reasoner):
     assert reasoner.without_landmarks("turn on the lamp by the couch") == "turn on the lamp"
     assert reasoner.without_landmarks("put the book next to the coffee table") == "put the book"
     assert reasoner.without_landmarks("stand by") == "stand by"  # no object after it
+    # plural landmarks too (item names are singular)
+    assert reasoner.without_landmarks("turn on the lamp near the books") == "turn on the lamp"
+    assert reasoner.acted_on_items("put the cup next to the dining chairs") == ["cup"]
     assert reasoner.acted_on_items("put the cup in the sink") == ["cup", "sink"]
     scene = ["lamp", "couch", "pillow", "coffee table", "television", "bed"]
     steps = reasoner.initial_steps("turn on the lamp by the couch", scene)

@@ -39,7 +39,13 @@ from ashita.backends.embedding import DEFAULT_ENCODER, TextEncoder, make_encoder
 from ashita.backends.llm.base import Query
 from ashita.backends.llm.knowledge import Knowledge, KnownSubtask, load_knowledge
 from ashita.errors import BackendError, ConfigError
-from ashita.text.vocab import ROOM_MODIFIERS, STOP_WORDS, normalise_words, strip_location
+from ashita.text.vocab import (
+    ROOM_MODIFIERS,
+    STOP_WORDS,
+    normalise_words,
+    singular,
+    strip_location,
+)
 from ashita.text.vocab import content_words as _content
 from ashita.text.vocab import stem as _stem
 from ashita.text.vocab import stemmed_words as _words
@@ -395,9 +401,17 @@ class OfflineReasoner:
 
     def without_landmarks(self, text: str) -> str:
         """`text` without its landmark phrases: a locative preposition ("by", "next to", "near",
-        ...), a determiner, and the object name after it (two words when they name an object)."""
+        ...), a determiner, and the object name after it (two words when they name an object;
+        plurals too: "near the books")."""
         self._build()
         words = _LETTERS_ONLY.findall(text.lower())
+
+        def named(phrase: list[str]) -> bool:
+            return bool(phrase) and (
+                " ".join(phrase) in self._names
+                or " ".join([*phrase[:-1], singular(phrase[-1])]) in self._names
+            )
+
         out: list[str] = []
         k = 0
         while k < len(words):
@@ -409,9 +423,8 @@ class OfflineReasoner:
             j = k + len(prep)
             if j < len(words) and words[j] in _DETERMINERS:
                 j += 1
-            two = " ".join(words[j : j + 2])
-            span = 2 if j + 1 < len(words) and two in self._names else 1
-            if j >= len(words) or (span == 1 and words[j] not in self._names):
+            span = 2 if j + 1 < len(words) and named(words[j : j + 2]) else 1
+            if j >= len(words) or (span == 1 and not named(words[j : j + 1])):
                 out.extend(words[k:j])  # no object after it: keep the words
                 k = j
                 continue
