@@ -74,9 +74,15 @@ def test_content_words_and_dice_by_hand():
     assert _normal("  Boil the water!  ") == "boil the water"
 
 
+def full_suites():
+    """The full reported (seed 0) and dev (seed 1) suites, one setting: tasks do not depend on it.
+    Both must stay out of the knowledge: the dev suite is what the reasoner is tuned on."""
+    config = SuiteConfig(settings=(Setting.GT,))
+    return [c for seed in (0, 1) for c in build_suite(quick=False, seed=seed, config=config)]
+
+
 def benchmark_texts() -> list[str]:
-    # Tasks do not depend on the perception setting: one setting gives every text of the full suite.
-    cases = build_suite(quick=False, config=SuiteConfig(settings=(Setting.GT,)))
+    cases = full_suites()
     texts = {t.text for c in cases for t in c.tasks}
     texts |= {s.text for c in cases for t in c.tasks for s in t.steps}
     return sorted(texts)
@@ -127,8 +133,7 @@ def test_quoting_by_hand():
 
 @pytest.mark.parametrize("file", KNOWLEDGE_FILES)
 def test_no_benchmark_task_quotes_the_knowledge_file(file):
-    cases = build_suite(quick=False, config=SuiteConfig(settings=(Setting.GT,)))
-    tasks = sorted({t.text for c in cases for t in c.tasks})
+    tasks = sorted({t.text for c in full_suites() for t in c.tasks})
     path = next(p for p in default_knowledge_paths() if p.name == file)
     known = sorted(set(load_knowledge(path).all_texts()))
     assert len(tasks) > 40 and len(known) > 100
