@@ -322,3 +322,12 @@ def test_landmarks_say_where_not_what(reasoner):
     # A short command on the one object it names is that object's step, in its own words.
     absent = reasoner.initial_steps("pick up the phone", scene)
     assert [(s["description"], s["items"]) for s in absent] == [("pick up the phone", ["phone"])]
+
+
+def test_colliding_stems_keep_the_name_the_text_says(reasoner):
+    # "clothes" and "cloth" share a stem; the text's own word decides.
+    assert reasoner.mentioned_items("fold the clothes") == ["clothes"]
+    assert reasoner.mentioned_items("wipe it with a cloth") == ["cloth"]
+    scene = ["clothes", "laundry basket", "bed", "wardrobe", "dresser"]
+    steps = reasoner.initial_steps("put the clothes in the laundry basket", scene)
+    assert "cloth" not in [s["items"][0] for s in steps]  # no absent cloth for the clothes

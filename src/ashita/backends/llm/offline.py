@@ -294,8 +294,15 @@ class OfflineReasoner:
         # Phrases as stem sequences, longest first, for finding items named in a text.
         phrases = [(tuple(_words(n)), item) for n, item in self._names.items()]
         self._phrases = sorted(
-            ((p, item) for p, item in phrases if p), key=lambda pi: (-len(pi[0]), pi[0])
+            dict.fromkeys((p, item) for p, item in phrases if p),
+            key=lambda pi: (-len(pi[0]), pi[0], pi[1]),
         )
+        # Names whose stems collide ("clothes" and "cloth" both stem to "cloth"): the text's own
+        # words decide between them.
+        self._surface: dict[tuple[str, ...], dict[str, set[str]]] = {}
+        for n, item in self._names.items():
+            said = " ".join(_LETTERS_ONLY.findall(n))
+            self._surface.setdefault(tuple(_words(n)), {}).setdefault(item, set()).add(said)
         self._activity_items = [set(a.items) for a in self._activities]
         self._act_weight = np.array([self._source_weight(a) for a in self._activities])
         # item -> indices of known subtasks that act on it (it is their target), file order.
@@ -375,6 +382,7 @@ class OfflineReasoner:
         """Known items named in `text` (names or synonyms, plural-tolerant), in order of appearance."""
         self._build()
         words = _words(text)
+        raw = _LETTERS_ONLY.findall(str(text).lower().replace("_", " "))
         taken = [False] * len(words)
         found: list[tuple[int, str]] = []
         for phrase, item in self._phrases:
@@ -385,6 +393,10 @@ class OfflineReasoner:
                 if n == 1 and start == 0 and _verb_first(words):
                     continue
                 if tuple(words[start : start + n]) == phrase and not any(taken[start : start + n]):
+                    said = " ".join(raw[start : start + n])
+                    names = self._surface[phrase]
+                    if said not in names[item] and any(said in v for v in names.values()):
+                        continue  # the text says another item's name ("clothes", not "cloth")
                     taken[start : start + n] = [True] * n
                     found.append((start, item))
         found.sort()
