@@ -636,7 +636,9 @@ class OfflineReasoner:
                 # Matched through a step: that step (and any as good), not the whole activity.
                 mine = np.flatnonzero(self._act_of_subtask == a)
                 best_fit = float(step_fit[mine].max())
-                subs = [self._subtasks[j] for j in mine if step_fit[j] >= best_fit - cfg.tie_margin]
+                subs = tuple(
+                    self._subtasks[j] for j in mine if step_fit[j] >= best_fit - cfg.tie_margin
+                )
             for sub in subs:
                 if taken >= quota:
                     break
