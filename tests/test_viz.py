@@ -436,3 +436,28 @@ def test_cli_view_arrange_centres_puts_nodes_above_their_primitives(tmp_path, ca
         stacked = [n for n in data["nodes"] if n["layer"] != "primitives"]
         above = all(n["pos"][:2] == n["center"][:2] for n in stacked)
         assert above == (arrange == "centres"), arrange
+
+
+def test_kind_confidence_is_shown_in_the_tree_and_on_the_page(capsys):
+    from dataclasses import replace
+
+    from ashita.cli.common import print_hierarchy
+
+    graph, hierarchy, prims = sample_scene()
+    task = next(t for t in hierarchy.tasks if t.id == "t1")
+    sub = task.subtasks[0]
+    sponge = replace(sub.items[0], grounding=replace(sub.items[0].grounding, kind_confidence=0.87))
+    sub = replace(sub, items=(sponge, *sub.items[1:]))
+    task = replace(task, subtasks=(sub, *task.subtasks[1:]))
+    hierarchy = replace(
+        hierarchy, tasks=tuple(task if t.id == "t1" else t for t in hierarchy.tasks)
+    )
+    data = embedded_data(render_page(graph, hierarchy, prims, "kind"))
+    items = {i["text"]: i for i in data["tree"][1]["children"][0]["children"]}
+    assert items["sponge"]["kind_confidence"] == 0.87
+    assert items["sink"]["kind_confidence"] is None
+    print_hierarchy(hierarchy, prims)
+    out = capsys.readouterr().out.splitlines()
+    sponge_line = next(ln for ln in out if "sponge  @" in ln)
+    sink_line = next(ln for ln in out if "sink  @" in ln)
+    assert "kind 0.87" in sponge_line and "kind" not in sink_line.split("conf")[1]

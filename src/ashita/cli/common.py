@@ -213,7 +213,9 @@ def _where(grounding, prefix: str = "") -> str:
     if grounding is None:
         return "[dim]ungrounded[/]"
     x, y, z = grounding.center
-    return f"[green]{prefix}@ ({x:.2f}, {y:.2f}, {z:.2f})[/] conf {grounding.confidence:.2f}"
+    text = f"[green]{prefix}@ ({x:.2f}, {y:.2f}, {z:.2f})[/] conf {grounding.confidence:.2f}"
+    kind = grounding.kind_confidence
+    return text if kind is None else f"{text} kind {kind:.2f}"
 
 
 def _absent(record) -> str:

@@ -101,6 +101,9 @@ def hierarchy_tree(hierarchy: TaskHierarchy, layout: ViewLayout) -> list[dict[st
             "text": text,
             "grounded": grounding is not None,
             "confidence": None if grounding is None else round(float(grounding.confidence), 4),
+            "kind_confidence": None
+            if grounding is None or grounding.kind_confidence is None
+            else round(float(grounding.kind_confidence), 4),
             "nodes": nodes.get(entity_id, []),
             "children": kids,
         }

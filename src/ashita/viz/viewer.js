@@ -628,7 +628,9 @@
       var conf = document.createElement("span");
       conf.className = "conf";
       conf.textContent = t.confidence === null ? "" : fmt(t.confidence);
-      conf.title = "grounding confidence (probability that it is right)";
+      conf.title = "grounding confidence (probability that it is right)" +
+        (t.kind_confidence === null || t.kind_confidence === undefined ? "" :
+          "; on an object of its kind: " + fmt(t.kind_confidence));
       if (t.absent) {
         li.className += " absent";
         dot.title = "absent: the scene holds nothing of this kind";
