@@ -245,8 +245,9 @@ def main(argv: list[str] | None = None) -> int:
         seed=args.seed,
         config=replace(SuiteConfig(), quick_houses=args.houses),
     )
-    # The kind models (`--kind`) of a file being refitted are kept: their inputs, the evidence
-    # features, do not depend on the item and task models.
+    # The kind models (`--kind`) of a file being refitted are kept. Their inputs, the evidence
+    # features, do not depend on the item and task models, but which items are kept does (the
+    # absence decision reads the item probability): refit `--kind` after refitting these.
     previous = load_calibration(args.out) if args.out.is_file() else Calibration()
     models, infos = {}, {}
     for strategy in args.modes.split(","):
