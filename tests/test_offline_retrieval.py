@@ -331,3 +331,16 @@ def test_colliding_stems_keep_the_name_the_text_says(reasoner):
     scene = ["clothes", "laundry basket", "bed", "wardrobe", "dresser"]
     steps = reasoner.initial_steps("put the clothes in the laundry basket", scene)
     assert "cloth" not in [s["items"][0] for s in steps]  # no absent cloth for the clothes
+
+
+def test_a_one_step_task_does_not_take_the_opposite_step(reasoner):
+    from ashita.backends.llm.offline import _match_words, _opposite_switch
+
+    assert _opposite_switch(_match_words("turn off the tv"), _match_words("turn on the TV"))
+    assert not _opposite_switch(_match_words("turn on the tv"), _match_words("turn on the TV"))
+    both = _match_words("switch on the ceiling lamp and turn off the main light")
+    assert not _opposite_switch(_match_words("turn off the light"), both)  # shares "off"
+    scene = ["television", "remote control", "couch", "lamp", "coffee table"]
+    steps = reasoner.initial_steps("turn off the tv", scene)
+    assert [s["items"][0] for s in steps] == ["television"]
+    assert "turn on" not in steps[0]["description"]

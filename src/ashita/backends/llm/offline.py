@@ -198,6 +198,16 @@ _SWITCHED = re.compile(
 its particle ("turn off the lights", "switch the lamp on")."""
 
 
+_OPPOSITE = {"~on": "~off", "~off": "~on", "~up": "~down", "~down": "~up"}
+
+
+def _opposite_switch(mine: frozenset[str], theirs: frozenset[str]) -> bool:
+    """Whether two texts' match words (`_match_words`) switch the opposite way ("turn off" /
+    "turn on") and share no switching particle."""
+    flipped = {_OPPOSITE[p] for p in mine if p in _OPPOSITE}
+    return bool(flipped & theirs) and not (mine & theirs & _OPPOSITE.keys())
+
+
 def _match_words(text: str) -> frozenset[str]:
     """Content words of `text` for a text match (`_match`): without `_PLACE_WORDS`, with the
     particle of a switching verb as a word of its own ("~on", "~off"), so that "turn on the light"
@@ -629,6 +639,7 @@ class OfflineReasoner:
             )
         quota = -(-limit // max(len(chosen), 1))  # ceil split between merged activities
         step_fit = self.subtask_scores(task)
+        task_words = _match_words(task)
         for a in chosen:
             taken = 0
             subs = self._activities[a].subtasks
@@ -636,8 +647,12 @@ class OfflineReasoner:
                 # Matched through a step: that step (and any as good), not the whole activity.
                 mine = np.flatnonzero(self._act_of_subtask == a)
                 best_fit = float(step_fit[mine].max())
+                # Not the opposite act ("turn off the tv" is no "turn on the TV ..." step).
                 subs = tuple(
-                    self._subtasks[j] for j in mine if step_fit[j] >= best_fit - cfg.tie_margin
+                    self._subtasks[j]
+                    for j in mine
+                    if step_fit[j] >= best_fit - cfg.tie_margin
+                    and not _opposite_switch(task_words, self._subtask_words[j])
                 )
             for sub in subs:
                 if taken >= quota:
