@@ -624,10 +624,10 @@ class OfflineReasoner:
                 ):
                     break
             chosen.append(a)
-        in_scene = (
-            [self.scene_name(item, scene) for item in self.acted_on_items(task)] if scene else []
-        )
-        named_absent = any(name is None for name in in_scene)
+        acted = self.acted_on_items(task) if scene else []
+        in_scene = [self.scene_name(item, scene) for item in acted] if scene else []
+        absent_named = [item for item, name in zip(acted, in_scene, strict=True) if name is None]
+        named_absent = bool(absent_named)
         named_present = any(name is not None for name in in_scene)
         if not chosen and scene and not named_absent:
             # The object most relevant to the task, however weakly (as the last resort below);
@@ -671,10 +671,8 @@ class OfflineReasoner:
         props = {
             i for a in chosen for sub in self._activities[a].subtasks for i in sub.items[1:]
         } - {sub.items[0] for a in chosen for sub in self._activities[a].subtasks}
-        missing = (
-            [s for s in self._missing_named(task, scene, scores) if s["items"][0] not in props]
-            if scene
-            else []
+        missing = self._missing_named(
+            task, [item for item in absent_named if item not in props], len(acted), scores, step_fit
         )
         for step in missing:
             add(step)
@@ -705,21 +703,27 @@ class OfflineReasoner:
                 )
         return steps[:limit]
 
-    def _missing_named(self, task: str, scene: Sequence[str], scores: np.ndarray) -> list[dict]:
-        """A step for each known object the task names that the scene holds nothing of the kind
-        of ("do some work on the computer" in a house without one): its item keeps the task's name,
-        so grounding reports it absent instead of acting on a look-alike."""
+    def _missing_named(
+        self,
+        task: str,
+        absent: Sequence[str],
+        n_acted: int,
+        scores: np.ndarray,
+        step_fit: np.ndarray,
+    ) -> list[dict]:
+        """A step for each of `absent`, the known objects the task names (of its `n_acted`) that
+        the scene holds nothing of the kind of ("do some work on the computer" in a house without
+        one): its item keeps the task's name, so grounding reports it absent instead of acting on
+        a look-alike."""
         steps = []
-        fit = self.subtask_scores(task)
-        acted = self.acted_on_items(task)
-        for item in acted:
-            if self.scene_name(item, scene) is not None:
-                continue
-            if len(acted) == 1 and self._short_command(task):
+        for item in absent:
+            if n_acted == 1 and self._short_command(task):
                 description = strip_location(task)  # "pick up the phone": the command itself
             else:
                 # A known step on it reads right only when its activity matches the task.
-                description = self._describe(item, None, scores, fit, self.config.agree_threshold)
+                description = self._describe(
+                    item, None, scores, step_fit, self.config.agree_threshold
+                )
             steps.append({"description": description, "items": [item], "activity": ""})
         return steps
 
@@ -857,14 +861,14 @@ class OfflineReasoner:
 
         # A kind the task names through an object the scene holds by that very name ("the dining
         # table") does not make every object of the kind named (not the desk, not the coffee table).
-        by_name = {kind_of(n) for n in pool if _content(n) and _content(n) <= words}
+        items = [self.resolve_item(n) for n in pool]
+        said = {k for k, n in enumerate(pool) if _content(n) and _content(n) <= words}
+        by_name = {kind_of(pool[k]) for k in said}
         task_kinds = _kinds_in(acted) - by_name
         # Likewise a known item the task names that the scene holds by the task's own words ("wipe
         # the kitchen counter") is that object, not every scene object whose name resolves to the
         # same item (the bathroom counter, by its head noun "counter").
-        named_by_name = {
-            self.resolve_item(n) for n in pool if _content(n) and _content(n) <= words
-        } - {None}
+        named_by_name = {items[k] for k in said} - {None}
         # A kind the task names by its general word ("put the apple on the table") is one object
         # of that kind, the scene name closest to the task (the dining table), not every table,
         # desk and counter.
@@ -874,10 +878,9 @@ class OfflineReasoner:
             if of_kind:
                 chosen_for_kind.add(max(of_kind, key=lambda k: (float(cosine[k]), -k)))
         relevance = []
-        for k, name in enumerate(pool):
-            item = self.resolve_item(name)
+        for k, item in enumerate(items):
             in_text = (
-                (bool(_content(name)) and _content(name) <= words)
+                k in said
                 or (item is not None and item in named and item not in named_by_name)
                 or k in chosen_for_kind
             )
