@@ -344,3 +344,10 @@ def test_a_one_step_task_does_not_take_the_opposite_step(reasoner):
     steps = reasoner.initial_steps("turn off the tv", scene)
     assert [s["items"][0] for s in steps] == ["television"]
     assert "turn on" not in steps[0]["description"]
+
+
+def test_no_step_is_phrased_as_the_opposite_switch(reasoner):
+    scene = ["television", "remote control", "couch", "lamp", "pillow"]
+    steps = reasoner.initial_steps("switch off the telly before bed", scene)
+    tv = [s for s in steps if s["items"][0] == "television"]
+    assert tv and not any("turn on" in s["description"] for s in tv)

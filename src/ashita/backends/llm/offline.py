@@ -722,7 +722,7 @@ class OfflineReasoner:
             else:
                 # A known step on it reads right only when its activity matches the task.
                 description = self._describe(
-                    item, None, scores, step_fit, self.config.agree_threshold
+                    task, item, None, scores, step_fit, self.config.agree_threshold
                 )
             steps.append({"description": description, "items": [item], "activity": ""})
         return steps
@@ -768,6 +768,7 @@ class OfflineReasoner:
 
     def _describe(
         self,
+        task: str,
         name: str,
         scene: Sequence[str] | None,
         scores: np.ndarray,
@@ -777,12 +778,15 @@ class OfflineReasoner:
         """A step acting on the object `name`: the known step on its item that fits the task best
         (its activity's match in `scores` plus its own match in `step_fit`), its object renamed;
         "use the X" when none reads true in the scene or none's activity matches the task at
-        least `least`."""
+        least `least`; never one switching the other way ("turn on the TV ..." for "switch off the
+        telly")."""
         item = self.resolve_item(name)
+        words = _match_words(task)
         candidates = [
             j
             for j in (self._steps_on.get(item, []) if item is not None else [])
             if scores[self._act_of_subtask[j]] >= least
+            and not _opposite_switch(words, self._subtask_words[j])
         ]
         if scene is not None:
             # Only a known step whose other items the scene holds reads true in it.
@@ -819,7 +823,9 @@ class OfflineReasoner:
             if name is not None:
                 # Only a step of an activity that matches the task reads right here (not "wash
                 # your face at the sink" for tidying the kitchen).
-                description = self._describe(name, scene, scores, step_fit, cfg.agree_threshold)
+                description = self._describe(
+                    task, name, scene, scores, step_fit, cfg.agree_threshold
+                )
                 steps.append({"description": description, "items": [name], "activity": ""})
         return steps
 
@@ -904,7 +910,7 @@ class OfflineReasoner:
             if own_words and k == own[0]:
                 description = strip_location(task)
             else:
-                description = self._describe(name, scene, scores, step_fit)
+                description = self._describe(task, name, scene, scores, step_fit)
             steps.append(
                 {
                     "description": description,
