@@ -186,6 +186,18 @@ def test_switching_a_light_names_the_lamp_not_a_switch(reasoner):
     assert "lamp" in items("put the lamp on the desk")
 
 
+def test_a_verb_that_names_an_object_is_a_verb_before_its_object(reasoner):
+    # "switch" before a determiner, quantifier, pronoun or particle is the act, not a switch to find
+    # (which the scene may lack, and which then made an ungrounded step).
+    assert reasoner.acted_on_items("lock up and switch every light off for the night") == []
+    assert reasoner.acted_on_items("switch everything off before we leave") == []
+    assert reasoner.acted_on_items("switch the lamp on") == ["lamp"]
+    assert reasoner.acted_on_items("dress the bed with clean sheets") == ["bed", "bed sheet"]
+    # Named as a thing it stays one.
+    assert reasoner.acted_on_items("press the switch by the door") == ["switch"]
+    assert reasoner.acted_on_items("flip the light switch") == ["light switch"]
+
+
 def test_words_that_only_pick_a_room_do_not_match_tasks():
     from ashita.backends.llm.offline import _match_words
 

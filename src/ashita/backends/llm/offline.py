@@ -222,6 +222,22 @@ def _verb_first(words: Sequence[str]) -> bool:
     return words[1:2] in (["on"], ["off"])
 
 
+_VERB_SENSE = frozenset("switch dress plug".split())
+"""Words that name an object kind and are also imperative verbs acting on another object."""
+_OBJECT_OPENERS = frozenset(
+    "the a an my your our their this that these those every all each everything "
+    "it them on off".split()
+)
+"""Words that open a verb's object (or its particle): after them the word before is a verb."""
+
+
+def _verb_at(raw: Sequence[str], k: int) -> bool:
+    """Whether the word at `k` of `raw` (lower-case words of a text) is used as a verb: one of
+    `_VERB_SENSE` followed by a determiner, quantifier, pronoun or particle ("lock up and switch
+    every light off": no switch to find; "switch the lamp on": the lamp)."""
+    return raw[k] in _VERB_SENSE and k + 1 < len(raw) and raw[k + 1] in _OBJECT_OPENERS
+
+
 def _kinds_in(text: str) -> frozenset[str]:
     """Kinds (`ashita.text.kinds`) of the two- and one-word phrases of `text`, longest first: a word
     of a two-word name ("dining table") does not name a kind of its own ("table")."""
@@ -230,7 +246,7 @@ def _kinds_in(text: str) -> frozenset[str]:
     raw = re.findall(r"[a-z]+", text.lower())
     if _verb_first(raw):
         raw = raw[1:]
-    words = [w for w in raw if w not in STOP_WORDS]
+    words = [w for k, w in enumerate(raw) if w not in STOP_WORDS and not _verb_at(raw, k)]
     kinds: set[str] = set()
     used = [False] * len(words)
     for k in range(len(words) - 1):
@@ -400,7 +416,7 @@ class OfflineReasoner:
             if n == 1 and phrase[0] in _NOT_AN_OBJECT:
                 continue
             for start in range(len(words) - n + 1):
-                if n == 1 and start == 0 and _verb_first(words):
+                if n == 1 and (start == 0 and _verb_first(words) or _verb_at(raw, start)):
                     continue
                 if tuple(words[start : start + n]) == phrase and not any(taken[start : start + n]):
                     said = " ".join(raw[start : start + n])
