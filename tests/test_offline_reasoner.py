@@ -82,8 +82,11 @@ def test_prepare_for_dinner(reasoner):
     hierarchy = initial_hierarchy(reasoner, "prepare for dinner", DEFAULT_EXAMPLE)
     assert 2 <= len(hierarchy) <= 6
     items = _items(hierarchy)
-    assert {"plate", "fork"} <= items
+    assert {"stove", "pot", "refrigerator"} <= items  # cooking it (one activity: its first steps)
     assert not items & {"toothbrush", "toilet", "washing machine", "bed"}
+    table = _items(initial_hierarchy(reasoner, "set the table for dinner", DEFAULT_EXAMPLE))
+    assert {"plate", "fork"} <= table
+    assert not table & {"toothbrush", "toilet", "washing machine", "bed"}
 
 
 def test_other_spec_tasks_get_plausible_items(reasoner):

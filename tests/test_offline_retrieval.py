@@ -317,6 +317,44 @@ def test_named_objects_suffice_for_an_explicit_instruction(reasoner):
     ]
     assert "coffee machine" in targets and "cup" in targets
     assert "washing machine" not in targets and "bed" not in targets
+    # Nor do a further, weaker activity's steps join it (breakfast's fridge and plates).
+    scene = [*scene, "refrigerator", "plate", "toaster"]
+    targets = [
+        s["items"][0]
+        for s in reasoner.initial_steps("put a clean mug in the coffee machine", scene)
+    ]
+    assert set(targets) == {"coffee machine", "cup"}
+
+
+def test_rare_words_weigh_more_in_a_match_with_activity_names():
+    from ashita.backends.llm.offline import OfflineConfig, _weighted_dice
+
+    a, b = frozenset({"film", "get"}), frozenset({"get", "ready"})
+    weight = {"film": 3.0, "get": 0.5, "ready": 0.5}
+    assert _weighted_dice(a, [a, b, frozenset()], weight).tolist() == pytest.approx([1, 1 / 4.5, 0])
+    # A query word no activity uses weighs nothing: no evidence either way.
+    assert _weighted_dice(frozenset({"zyx"}), [a], weight).tolist() == [0.0]
+    assert _weighted_dice(a | {"zyx"}, [a], weight).tolist() == [1.0]
+    # "prepare the lounge for a film": the film decides (IDF), not the room word the living-room
+    # tidying shares with it by its synonyms.
+    task = "prepare the lounge for a film"
+    assert OfflineReasoner().retrieve(task, 1)[0][0] == "watch TV"
+    plain = OfflineReasoner(config=OfflineConfig(idf_overlap=False))
+    assert plain.retrieve(task, 1)[0][0] != "watch TV"
+
+
+def test_one_activity_gives_at_most_activity_steps_steps():
+    from ashita.backends.llm.offline import OfflineConfig
+
+    scene = ["pajamas", "wardrobe", "toothbrush", "toothpaste", "sink", "alarm clock",
+             "nightstand", "curtain", "window", "bedside lamp", "light switch", "bed", "pillow",
+             "blanket"]  # fmt: skip
+    for limit, most in ((3, 3), (0, 6)):
+        r = OfflineReasoner(config=OfflineConfig(activity_steps=limit))
+        steps = r.initial_steps("time for bed", scene)
+        assert sum(s["activity"] == "bedtime routine" for s in steps) == most, (limit, steps)
+    with pytest.raises(Exception, match="activity_steps"):
+        OfflineConfig(activity_steps=-1)
 
 
 def test_landmarks_say_where_not_what(reasoner):

@@ -124,6 +124,14 @@ class OfflineConfig:
     named_suffice: bool = True
     """A task that names objects the scene holds ("put a clean mug in the coffee machine") gets no
     steps on objects that are merely relevant to it (the washing machine for "machine")."""
+    idf_overlap: bool = True
+    """Word overlap with activity names weighs each word by its inverse document frequency over
+    the activities (a word few activities use says more: "film", "supper"; "get", "ready" say
+    little), and words no activity uses weigh nothing (they are evidence for none). Off: plain
+    Dice on word stems. Subtask matches always use plain Dice."""
+    activity_steps: int = 3
+    """Most steps one retrieved activity gives an initial hierarchy (its first ones, fetch before
+    use); 0: no limit but `max_subtasks` shared between the merged activities."""
     own_words_step: int = 3
     """A command of at most this many content words acting on the one object it names ("turn on
     the lamp by the couch") gives that object's step in the command's own words (its room
@@ -144,6 +152,7 @@ class OfflineConfig:
         checks.integer("support_items", self.support_items, 0, 1000)
         checks.integer("min_steps", self.min_steps, 0, 1000)
         checks.integer("own_words_step", self.own_words_step, 0, 1000)
+        checks.integer("activity_steps", self.activity_steps, 0, 1000)
         if not isinstance(self.confident_match, (tuple, list)) or len(self.confident_match) != 2:
             raise ConfigError(f"confident_match must be two numbers, got {self.confident_match!r}")
         low, high = self.confident_match
@@ -170,6 +179,21 @@ def _dice(query: frozenset[str], targets: Sequence[frozenset[str]]) -> np.ndarra
     if not query:
         return np.zeros(len(targets))
     return np.array([2.0 * len(query & t) / (len(query) + len(t)) if t else 0.0 for t in targets])
+
+
+def _weighted_dice(
+    query: frozenset[str], targets: Sequence[frozenset[str]], weight: dict[str, float]
+) -> np.ndarray:
+    """Dice with word weights: 2 w(Q & T) / (w(Q) + w(T)); a query word `weight` lacks weighs 0."""
+    wq = sum(weight.get(t, 0.0) for t in query)
+    if wq <= 0.0:
+        return np.zeros(len(targets))
+    out = np.zeros(len(targets))
+    for k, t in enumerate(targets):
+        if t:
+            shared = sum(weight.get(x, 0.0) for x in query & t)
+            out[k] = 2.0 * shared / (wq + sum(weight.get(x, 0.0) for x in t))
+    return out
 
 
 _NOT_AN_OBJECT = frozenset("set watch match drink work lock collection can".split())
@@ -313,6 +337,18 @@ class OfflineReasoner:
         self._act_of_subtask = np.array([act_index[s.activity] for s in self._subtasks])
         self._subtask_words = [_match_words(s.description) for s in self._subtasks]
         self._subtask_emb = self._encode([s.description for s in self._subtasks])
+        # Inverse document frequency of match words, an activity's names and steps its document.
+        docs: dict[int, set[str]] = {}
+        for a, ws in zip(self._act_of_variant, self._variant_words, strict=True):
+            docs.setdefault(a, set()).update(ws)
+        for a, ws in zip(self._act_of_subtask.tolist(), self._subtask_words, strict=True):
+            docs.setdefault(a, set()).update(ws)
+        df: dict[str, int] = {}
+        for words in docs.values():
+            for t in words:
+                df[t] = df.get(t, 0) + 1
+        n_docs = len(docs)
+        self._idf = {t: float(np.log((n_docs + 1) / (c + 0.5))) for t, c in sorted(df.items())}
 
         self._names = kb.name_table()  # lower-case name/synonym -> canonical
         self._item_names = sorted(self._names)
@@ -356,22 +392,32 @@ class OfflineReasoner:
         assert self._encoder is not None  # set by _build
         return np.asarray(self._encoder.encode(list(texts)), dtype=np.float64)
 
-    def _match(self, text: str, emb: np.ndarray, words: Sequence[frozenset[str]]) -> np.ndarray:
+    def _match(
+        self,
+        text: str,
+        emb: np.ndarray,
+        words: Sequence[frozenset[str]],
+        weight: dict[str, float] | None = None,
+    ) -> np.ndarray:
         text = strip_location(text)
         w = self.config.embedding_weight
         cosine = emb @ self._encode([text])[0]
-        return w * cosine + (1.0 - w) * _dice(_match_words(text), words)
+        query = _match_words(text)
+        overlap = _dice(query, words) if weight is None else _weighted_dice(query, words, weight)
+        return w * cosine + (1.0 - w) * overlap
 
     def activity_scores(self, text: str) -> np.ndarray:
         """(n_activities,) match of `text` to each activity (its names, or its best subtask)."""
         by_name, by_step = self._activity_matches(text)
         return np.maximum(by_name, self.config.subtask_to_activity * by_step) * self._act_weight
 
-    def _activity_matches(self, text: str) -> tuple[np.ndarray, np.ndarray]:
+    def _activity_matches(self, text: str, weighted: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """(n_activities,) twice: the match of `text` to each activity's names, and its match to
-        the activity's best subtask (undiscounted: before `subtask_to_activity`)."""
+        the activity's best subtask (undiscounted: before `subtask_to_activity`). `weighted`
+        False: the names' match with plain word overlap, as the subtasks' (to compare the two)."""
         self._build()
-        variant = self._match(text, self._variant_emb, self._variant_words)
+        weight = self._idf if self.config.idf_overlap and weighted else None
+        variant = self._match(text, self._variant_emb, self._variant_words, weight)
         by_name = np.full(len(self._activities), -np.inf)
         np.maximum.at(by_name, self._act_of_variant_arr, variant)
         by_subtask = np.full(len(self._activities), -np.inf)
@@ -617,34 +663,35 @@ class OfflineReasoner:
             steps.append(step)
             return True
 
-        by_name, by_step = self._activity_matches(task)
+        # Names against steps, both matched alike (plain word overlap): which of the two the task
+        # reads as.
+        by_name, by_step = self._activity_matches(task, weighted=False)
         # The task matches one of the best activity's steps (undiscounted) better than the
         # activity's names ("close the curtains", a step of the bedtime routine): it asks for that
         # step, so the routine's other steps, its serving objects and further activities stay out.
         one_step = cfg.step_match_is_step and by_step[order[0]] > by_name[order[0]]
         enough = 1 if one_step else cfg.min_steps
+        acted = self.acted_on_items(task) if scene else []
+        in_scene = [self.scene_name(item, scene) for item in acted] if scene else []
+        absent_named = [item for item, name in zip(acted, in_scene, strict=True) if name is None]
+        named_absent = bool(absent_named)
+        named_present = any(name is not None for name in in_scene)
         chosen: list[int] = []
         for rank, a in enumerate(order):
             # The best activity must fit; the others join by their share of its match (below).
             if scores[a] < (cfg.fit_threshold if rank == 0 else cfg.agree_threshold):
                 break
             if rank > 0 and scores[a] < cfg.merge_ratio * best and len(chosen) > 0:
-                # Not a close match: only when the closer ones leave too few possible steps.
-                if (
-                    sum(
-                        self._fit_step(s, scene) is not None
-                        for c in chosen
-                        for s in self._activities[c].subtasks
-                    )
-                    >= enough
-                ):
+                # Not a close match: only when the closer ones leave too few possible steps, and
+                # not when the task names objects the scene holds (`named_suffice`: they are
+                # what it asks for, not another activity's steps).
+                if (cfg.named_suffice and named_present) or sum(
+                    self._fit_step(s, scene) is not None
+                    for c in chosen
+                    for s in self._activities[c].subtasks
+                ) >= enough:
                     break
             chosen.append(a)
-        acted = self.acted_on_items(task) if scene else []
-        in_scene = [self.scene_name(item, scene) for item in acted] if scene else []
-        absent_named = [item for item, name in zip(acted, in_scene, strict=True) if name is None]
-        named_absent = bool(absent_named)
-        named_present = any(name is not None for name in in_scene)
         if not chosen and scene and not named_absent:
             # The object most relevant to the task, however weakly (as the last resort below);
             # not when the task names an object the scene lacks: the most relevant object left
@@ -656,6 +703,8 @@ class OfflineReasoner:
         quota = -(-limit // max(len(chosen), 1))  # ceil split between merged activities
         step_fit = self.subtask_scores(task)
         task_words = _match_words(task)
+        if cfg.activity_steps:
+            quota = min(quota, cfg.activity_steps)
         for a in chosen:
             taken = 0
             subs = self._activities[a].subtasks
