@@ -1,20 +1,26 @@
 """Fit the shipped confidence calibration (`src/ashita/hierarchy/calibration.json`) on the DEV suite.
 
-    python benchmarks/calibrate.py [--seed 1] [--houses 3] [--out src/ashita/hierarchy/calibration.json]
+    python benchmarks/calibrate.py [--seed 1] [--houses 3] [--features NAMES|legacy] [--out ...]
     python benchmarks/calibrate.py --kind [--seed 1] [--houses 24] [--out ...]
+
+(shipped: `--houses 24` for both; the default stage's `build_suite(quick=True)` houses are the
+full suite's, house for house, so 24 quick houses are the full dev suite's first 24)
 
 Item and task models (default stage): runs the default pipeline in grounding mode (tasks and
 subtasks given, items from the offline LLM) on the dev suite (seed 1; the reported suite is seed 0)
 in both grounding modes with calibration off, collects each step's target evidence and whether the
 step is right (target inside the reference object), fits the item model (logistic on
-`calibration.FEATURES`), then the task model on the calibrated steps (P(all steps right)). Prints
-dev ECE before and after.
+`calibration.FEATURES`, or the `--features` named; the file records them), then the task model on
+the calibrated steps (P(all steps right)). Prints dev ECE per setting in-sample and held out by a
+house-level 4-fold cross-validation (both models fitted on the other houses), and the held-out
+log-loss. A file's kind models are kept when the features are the same, else dropped (refit
+`--kind`).
 
 Kind models (`--kind`): runs the bench's rows `ashita` (context grounding) and `ashita-paper`
 (paper grounding) in task-analysis mode with the calibration in `--out` on the first `--houses`
 houses of the dev suite, collects every grounded item's evidence features and whether it lies on an
 object of its kind (`report.items_on_their_kind`, the bench report's items criterion), fits the
-kind model (logistic on the same features) and writes it into `--out` beside the item and task
+kind model (logistic on the file's features) and writes it into `--out` beside the item and task
 models, which it leaves as they are. Prints dev ECE of the item confidence and of the kind
 probability (in-sample, and held out by a house-level 4-fold cross-validation).
 """
@@ -34,6 +40,8 @@ from ashita.eval.cases import SuiteConfig, build_suite, grounding_query
 from ashita.eval.metrics import score_grounding_case
 from ashita.hierarchy.absence import AbsenceConfig
 from ashita.hierarchy.calibration import (
+    FEATURES,
+    LEGACY_FEATURES,
     Calibration,
     ModePair,
     expected_calibration_error,
@@ -47,7 +55,8 @@ from ashita.pipeline import Mode, PipelineConfig, run_pipeline
 
 
 def collect(cases, strategy: str, encoder, llm, wordbank):
-    """Per step: (features, right, task id); tasks: task key -> list of step rows."""
+    """Per step: (features, right, task id, house, setting); features None for a step without a
+    target."""
     config = PipelineConfig(
         scene=SceneUpdateConfig(grounding=GroundingStrategy(strategy)),
         absence=AbsenceConfig(calibrate=False),
@@ -62,11 +71,12 @@ def collect(cases, strategy: str, encoder, llm, wordbank):
             o.step_id: o.correct for o in score_grounding_case(result.hierarchy, case).outcomes
         }
         evidence = result.assessment.evidence if result.assessment else {}
+        where = (case.name.split("-")[0], case.setting.value)
         for task, sub in result.hierarchy.subtasks():
             target = sub.target
             named = sub.target_item
             if target is None:
-                rows.append((None, False, f"{case.name}/{task.id}"))
+                rows.append((None, False, f"{case.name}/{task.id}", *where))
                 continue
             item = named or max(
                 (i for i in sub.items if i.grounding is not None),
@@ -75,22 +85,22 @@ def collect(cases, strategy: str, encoder, llm, wordbank):
             ev = evidence.get(item.id)
             if ev is None:
                 continue
-            rows.append((ev.features(), bool(right.get(sub.id, False)), f"{case.name}/{task.id}"))
+            rows.append(
+                (ev.features(), bool(right.get(sub.id, False)), f"{case.name}/{task.id}", *where)
+            )
         print(f"  {strategy} {case.name}: {len(rows)} steps so far", flush=True)
     return rows
 
 
-def fit_mode(rows):
-    grounded = [(x, y) for x, y, _ in rows if x is not None]
-    x = np.stack([x for x, _ in grounded])
-    y = np.array([y for _, y in grounded], dtype=float)
-    raw = 1 / (1 + np.exp(-x[:, 0]))
-    item = fit_logistic(x, y, l2=1.0)
-    p = np.array([item(v) for v in x])
+def _task_rows(rows, p):
+    """Per task (sorted keys): the summed log step probability, whether all steps are right, its
+    setting and house; `p` the grounded steps' probabilities in row order."""
     by_task: dict[str, list[float]] = {}
     task_right: dict[str, bool] = {}
+    where: dict[str, tuple[str, str]] = {}
     k = 0
-    for x_row, y_row, task in rows:
+    for x_row, y_row, task, house, setting in rows:
+        where[task] = (house, setting)
         if x_row is None:
             by_task.setdefault(task, []).append(0.0)
             task_right[task] = False
@@ -103,18 +113,65 @@ def fit_mode(rows):
         [[np.sum(np.log(np.clip(by_task[t], 1e-4, 1.0)))] for t in tasks], dtype=float
     )
     t_y = np.array([task_right[t] for t in tasks], dtype=float)
+    houses = np.array([where[t][0] for t in tasks])
+    settings = np.array([where[t][1] for t in tasks])
+    return log_all, t_y, houses, settings
+
+
+def fit_mode(rows, columns=None, folds: int = 4):
+    """Item model (on `columns` of the features, default all) and task model on all rows; dev ECE
+    in-sample and held out by a house-level `folds`-fold cross-validation (both models fitted on
+    the other houses' rows), per setting and pooled."""
+    grounded = [r for r in rows if r[0] is not None]
+    cols = list(range(len(grounded[0][0]))) if columns is None else list(columns)
+    x = np.stack([r[0] for r in grounded])[:, cols]
+    y = np.array([r[1] for r in grounded], dtype=float)
+    houses = np.array([r[3] for r in grounded])
+    settings = np.array([r[4] for r in grounded])
+    raw = 1 / (1 + np.exp(-x[:, 0])) if cols[0] == 0 else np.full(len(y), np.nan)
+    item = fit_logistic(x, y, l2=1.0)
+    p = np.array([item(v) for v in x])
+    log_all, t_y, t_houses, t_settings = _task_rows(rows, p)
     task = fit_logistic(log_all, t_y, l2=1.0)
     t_p = np.array([task(v) for v in log_all])
-    info = {
+    names = sorted(set(houses.tolist()))
+    folds = min(folds, len(names))
+    held, t_held = np.zeros(len(y)), np.zeros(len(t_y))
+    for f in range(folds if folds >= 2 else 0):
+        test = np.isin(houses, names[f::folds])
+        model = fit_logistic(x[~test], y[~test], l2=1.0)
+        fold_p = np.array([model(v) for v in x])  # the task rows sum every step
+        t_x = _task_rows(rows, fold_p)[0]
+        t_test = np.isin(t_houses, names[f::folds])
+        t_model = fit_logistic(t_x[~t_test], t_y[~t_test], l2=1.0)
+        held[test] = fold_p[test]
+        t_held[t_test] = [t_model(v) for v in t_x[t_test]]
+    info: dict[str, object] = {
         "steps": len(grounded),
         "step_accuracy": float(y.mean()),
-        "ece_raw": expected_calibration_error(raw, y),
-        "ece_steps": expected_calibration_error(p, y),
-        "tasks": len(tasks),
+        "ece_raw": expected_calibration_error(raw, y) if cols[0] == 0 else None,
+        "ece_steps": _ece_by_setting(p, y, settings),
+        "tasks": len(t_y),
         "ece_tasks_product": expected_calibration_error(np.exp(log_all[:, 0]), t_y),
-        "ece_tasks": expected_calibration_error(t_p, t_y),
+        "ece_tasks": _ece_by_setting(t_p, t_y, t_settings),
     }
+    if folds >= 2:
+        info[f"ece_steps_{folds}fold_held_out"] = _ece_by_setting(held, y, settings)
+        info[f"ece_tasks_{folds}fold_held_out"] = _ece_by_setting(t_held, t_y, t_settings)
+        info[f"log_loss_steps_{folds}fold_held_out"] = _log_loss_by_setting(held, y, settings)
     return ModePair(item=item, task=task), info
+
+
+def _log_loss_by_setting(p: np.ndarray, y: np.ndarray, settings: np.ndarray) -> dict[str, float]:
+    """Mean negative log-likelihood per setting and pooled (lower: sharper and calibrated)."""
+
+    def nll(q: np.ndarray, t: np.ndarray) -> float:
+        q = np.clip(q, 1e-6, 1 - 1e-6)
+        return float(-np.mean(t * np.log(q) + (1 - t) * np.log(1 - q)))
+
+    out = {s: nll(p[settings == s], y[settings == s]) for s in sorted(set(settings.tolist()))}
+    out["pooled"] = nll(p, y)
+    return out
 
 
 KIND_ROWS = {"context": "ashita", "paper": "ashita-paper"}
@@ -201,7 +258,8 @@ def main_kind(args, argv: list[str] | None) -> int:
         pair = models.get(strategy)
         if pair is None:
             raise SystemExit(f"{args.out}: no '{strategy}' models to add a kind model to")
-        rows = collect_kind(cases, strategy, encoder, llm)
+        columns = [FEATURES.index(n) for n in current.features]
+        rows = [(r[0][columns], *r[1:]) for r in collect_kind(cases, strategy, encoder, llm)]
         kind, infos[strategy] = fit_kind(rows)
         models[strategy] = replace(pair, kind=kind)
         print(strategy, infos[strategy], flush=True)
@@ -214,7 +272,7 @@ def main_kind(args, argv: list[str] | None) -> int:
         "command": "python benchmarks/calibrate.py " + " ".join(argv or sys.argv[1:]),
         "dev": infos,
     }
-    save_calibration(Calibration(models=models, info=info), args.out)
+    save_calibration(Calibration(models=models, info=info, features=current.features), args.out)
     print(f"wrote {args.out}")
     return 0
 
@@ -231,9 +289,18 @@ def main(argv: list[str] | None = None) -> int:
         help="fit only the kind models (task-analysis items: P(on an object of its kind)) into "
         "--out, keeping its item and task models",
     )
+    parser.add_argument(
+        "--features",
+        default=",".join(FEATURES),
+        help="comma-separated evidence features the item (and later kind) models read "
+        "(default all; 'legacy' for the seven of files before the instance features)",
+    )
     args = parser.parse_args(argv)
     if args.seed == 0:
         parser.error("seed 0 is the reported suite: fit on the dev suite")
+    names = list(LEGACY_FEATURES) if args.features == "legacy" else args.features.split(",")
+    if not names or len(set(names)) != len(names) or any(n not in FEATURES for n in names):
+        parser.error(f"--features: distinct names among {', '.join(FEATURES)}")
     if args.kind:
         return main_kind(args, argv)
     encoder = make_encoder()
@@ -252,10 +319,12 @@ def main(argv: list[str] | None = None) -> int:
     models, infos = {}, {}
     for strategy in args.modes.split(","):
         rows = collect(cases, strategy, encoder, llm, wordbank)
-        models[strategy], infos[strategy] = fit_mode(rows)
+        models[strategy], infos[strategy] = fit_mode(rows, [FEATURES.index(n) for n in names])
         old = previous.model(strategy)
-        if old is not None and old.kind is not None:
+        if old is not None and old.kind is not None and previous.features == tuple(names):
             models[strategy] = replace(models[strategy], kind=old.kind)
+        elif old is not None and old.kind is not None:
+            print(f"{strategy}: the file's kind model read other features; refit it with --kind")
         print(strategy, infos[strategy], flush=True)
     info = {
         "fitted_on": f"dev suite: build_suite(quick=True, seed={args.seed}), {args.houses} houses x "
@@ -265,7 +334,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     if any(m.kind is not None for m in models.values()) and "kind" in previous.info:
         info["kind"] = previous.info["kind"]
-    save_calibration(Calibration(models=models, info=info), args.out)
+    save_calibration(Calibration(models=models, info=info, features=tuple(names)), args.out)
     print(f"wrote {args.out}")
     return 0
 

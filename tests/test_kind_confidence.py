@@ -142,7 +142,10 @@ def test_pipeline_items_carry_the_shipped_kind_probability(analysed):
     assert items
     for item in items:
         ev = result.assessment.evidence[item.id]
-        p_kind, p_right = model.kind(ev.features()), model.item(ev.features())
+        p_kind, p_right = (
+            model.kind_probability(ev.features()),
+            model.item_probability(ev.features()),
+        )
         # On the right object is on its kind: the kind probability is never the lower one.
         assert item.grounding.kind_confidence == pytest.approx(max(p_kind, p_right))
         assert item.grounding.confidence == pytest.approx(p_right)
@@ -155,7 +158,8 @@ def test_pipeline_items_carry_the_shipped_kind_probability(analysed):
 def test_assess_sets_kind_confidence_only_with_a_kind_model(analysed):
     encoder, case, result = analysed
     wordbank = WordBank.build(encoder)
-    kind = Logistic((0.0, 0.0, 0.0, 2.0, 0.0, 0.0, 0.0), 0.5)  # depends on kind_match alone
+    # depends on kind_match alone
+    kind = Logistic(tuple(2.0 if n == "kind_match" else 0.0 for n in FEATURES), 0.5)
 
     def assess(pair: ModePair):
         return assess_groundings(

@@ -27,6 +27,7 @@ the calibrated probability that all their steps are right. See docs/absence-and-
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -114,6 +115,13 @@ class Evidence:
     alternative: Evidence | None = None
     """When the chosen primitive is of another kind: evidence about a primitive that is of the
     item's kind (the grounding moves there)."""
+    instances: int = 0
+    """Instances of the item's kind the map shows: connected groups of touching primitives whose
+    nearest word-bank names are of that kind (`kind_instances`)."""
+    instance_posterior: float = 1.0
+    """Probability of this primitive's instance among those instances, given where the task's
+    other steps are and the room its step (else its task) names (`instance_posterior`); 1.0 when
+    the primitive is not of the item's kind or is its only instance."""
 
     @property
     def margin(self) -> float:
@@ -122,6 +130,8 @@ class Evidence:
     def features(self) -> np.ndarray:
         """The calibration's inputs (see `ashita.hierarchy.calibration.FEATURES`)."""
         raw = min(max(self.raw_confidence, 1e-4), 1 - 1e-4)
+        log_instances = float(np.log(max(self.instances, 1)))
+        log_posterior = float(np.log(self.instance_posterior + 1e-3))
         return np.array(
             [
                 np.log(raw / (1 - raw)),
@@ -131,6 +141,10 @@ class Evidence:
                 self.standout,
                 np.log1p(self.twins),
                 self.clarity,
+                log_instances,
+                log_posterior,
+                log_instances * self.clarity,
+                log_posterior * self.clarity,
             ]
         )
 
@@ -292,6 +306,145 @@ def collect_evidence(
                     ev = replace(ev, alternative=alt_ev)
                     break
         out[item_id] = ev
+    return _with_instances(hierarchy, groundings, prims, bank, wordbank, config, out)
+
+
+INSTANCE_TOUCH = 0.05
+"""Primitives whose boxes are closer than this (metres) are parts of one instance (as the context
+grounding's `ContextConfig.touch`)."""
+INSTANCE_SIGMA = 1.0
+"""Spatial scale (metres) of `instance_posterior` (as `ContextConfig.sigma`)."""
+INSTANCE_CAP = 4.5
+"""Largest penalty (nats) one term of `instance_posterior` gives an instance (`ContextConfig.cap`)."""
+
+
+def kind_instances(kind_rows: np.ndarray, prims: PrimitiveSet) -> tuple[np.ndarray, np.ndarray]:
+    """Instances among the primitives of a kind: (component of each row in `kind_rows`, (K, 3)
+    instance centres, the mean of their primitives' centres)."""
+    from scipy.sparse.csgraph import connected_components
+
+    from ashita.hierarchy.context import touching_pairs
+
+    if kind_rows.size == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+    lo = prims.mins[kind_rows] - INSTANCE_TOUCH / 2
+    hi = prims.maxs[kind_rows] + INSTANCE_TOUCH / 2
+    _, component = connected_components(touching_pairs(lo, hi), directed=False)
+    centres = np.stack(
+        [prims.centers[kind_rows[component == c]].mean(axis=0) for c in range(component.max() + 1)]
+    )
+    return np.asarray(component, dtype=np.int64), centres
+
+
+def instance_posterior(
+    centres: np.ndarray, chosen: int, task_centre: np.ndarray | None, anchors: np.ndarray | None
+) -> float:
+    """P(instance `chosen` among `centres`): a softmax of minus the capped squared distances (in
+    units of 2 sigma^2) to the task's centre (the median of its other steps' targets) and to the
+    nearest anchor of the named room, the terms that are known."""
+    scale = 2 * INSTANCE_SIGMA**2
+    score = np.zeros(centres.shape[0])
+    if task_centre is not None:
+        score -= np.minimum(np.sum((centres - task_centre) ** 2, axis=1) / scale, INSTANCE_CAP)
+    if anchors is not None and anchors.shape[0]:
+        nearest = np.min(np.linalg.norm(centres[:, None, :] - anchors[None], axis=2), axis=1)
+        score -= np.minimum(nearest**2 / scale, INSTANCE_CAP)
+    weight = np.exp(score - score.max())
+    return float(weight[chosen] / weight.sum())
+
+
+@functools.lru_cache(maxsize=65536)
+def _names_kind(item: str, bank_name: str, first: bool, general_names_confirm: bool) -> bool:
+    """A primitive's nearest name `bank_name` makes it of the item's kind (as in `collect_evidence`:
+    the compound relation only for its best name, `first`)."""
+    return (same_kind(item, bank_name) or (first and head_related(item, bank_name))) and (
+        general_names_confirm or not broader(bank_name, item)
+    )
+
+
+def _with_instances(
+    hierarchy: TaskHierarchy,
+    groundings: dict[str, Grounding],
+    prims: PrimitiveSet,
+    bank: np.ndarray,
+    wordbank: WordBank,
+    config: AbsenceConfig,
+    evidence: dict[str, Evidence],
+) -> dict[str, Evidence]:
+    """The evidence (and its alternatives) with `instances` and `instance_posterior` set."""
+    from ashita.hierarchy.context import load_rooms, mentioned_room
+
+    k = min(config.nearest_names, bank.shape[1])
+    order = np.argsort(-bank, axis=1, kind="stable")[:, :k]  # (N, k) nearest names
+    near = np.take_along_axis(bank, order, axis=1)
+    close = near >= near[:, :1] - config.name_tolerance
+    labels = [wordbank.names[j] for j in order[:, 0]]
+    rooms = load_rooms()
+
+    def of_kind(name: str, j: int, first: bool) -> bool:
+        return _names_kind(name, wordbank.names[j], first, config.general_names_confirm)
+
+    by_name: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+    def instances_of(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if name not in by_name:
+            flags = np.zeros(order.shape, dtype=bool)
+            for pos in range(k):
+                col = order[:, pos]
+                for j in np.unique(col[close[:, pos]]).tolist():
+                    flags[:, pos] |= (col == j) & of_kind(name, int(j), pos == 0)
+            rows = np.flatnonzero(np.any(flags & close, axis=1))
+            component, centres = kind_instances(rows, prims)
+            by_name[name] = (rows, component, centres)
+        return by_name[name]
+
+    def centre(g: Grounding | None) -> np.ndarray | None:
+        return None if g is None else np.asarray(g.center, dtype=np.float64)
+
+    anchor_cache: dict[int, np.ndarray] = {}
+    context: dict[str, tuple[np.ndarray | None, np.ndarray | None]] = {}
+    for task in hierarchy.without_null_task().tasks:
+        targets = {}
+        for sub in task.subtasks:
+            named = sub.target_item
+            if named is not None:
+                targets[sub.id] = centre(groundings.get(named.id))
+            else:
+                grounded = [groundings[i.id] for i in sub.items if i.id in groundings]
+                targets[sub.id] = centre(
+                    max(grounded, key=lambda g: g.confidence) if grounded else None
+                )
+        task_room = mentioned_room(task.description, rooms)
+        for sub in task.subtasks:
+            others = [c for sid, c in targets.items() if sid != sub.id and c is not None]
+            room = mentioned_room(sub.description, rooms)
+            room = task_room if room is None else room
+            anchors = None
+            if room is not None:
+                if room not in anchor_cache:
+                    marks = set(rooms[room].anchors)
+                    anchor_cache[room] = prims.centers[[lab in marks for lab in labels]]
+                anchors = anchor_cache[room]
+            for item in sub.items:
+                task_centre = np.median(np.stack(others), axis=0) if others else None
+                context[item.id] = (task_centre, anchors)
+
+    def updated(ev: Evidence) -> Evidence:
+        rows, component, centres = instances_of(ev.name)
+        where = np.flatnonzero(rows == ev.row)
+        posterior = 1.0
+        if where.size and centres.shape[0] > 1:
+            task_centre, anchors = context.get(ev.item_id, (None, None))
+            posterior = instance_posterior(centres, int(component[where[0]]), task_centre, anchors)
+        return replace(ev, instances=int(centres.shape[0]), instance_posterior=posterior)
+
+    out = {}
+    for item_id, ev in evidence.items():
+        alt = ev.alternative
+        new = updated(ev)
+        if alt is not None:
+            new = replace(new, alternative=new if alt is ev else updated(alt))
+        out[item_id] = new
     return out
 
 

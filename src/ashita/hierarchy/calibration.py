@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -33,7 +33,15 @@ FEATURES = (
     "standout",
     "log1p_twins",
     "scene_clarity",
+    "log_instances",
+    "instance_log_posterior",
+    "log_instances_x_clarity",
+    "instance_log_posterior_x_clarity",
 )
+"""Every evidence feature `Evidence.features()` computes, in its order. A calibration file names the
+ones its item and kind models read (`Calibration.features`, any distinct subset in any order)."""
+LEGACY_FEATURES = FEATURES[:7]
+"""The features of files written before the instance features (still valid files)."""
 
 
 def _sigmoid(z: np.ndarray | float) -> np.ndarray | float:
@@ -63,13 +71,22 @@ class ModePair:
     kind: Logistic | None = None
     """P(an item's grounding is on an object of its kind) from the item's features (None: not
     fitted; files without it stay valid)."""
+    columns: tuple[int, ...] | None = None
+    """Positions in `Evidence.features()` (the full `FEATURES` vector) of the item and kind models'
+    inputs, in weight order (None: all of `FEATURES`)."""
+
+    def inputs(self, features: np.ndarray) -> np.ndarray:
+        """The models' inputs from a full `FEATURES` vector."""
+        x = np.asarray(features, dtype=np.float64)
+        return x if self.columns is None else x[list(self.columns)]
 
     def item_probability(self, features: np.ndarray) -> float:
-        return self.item(features)
+        """P(right object) from a full `FEATURES` vector."""
+        return self.item(self.inputs(features))
 
     def kind_probability(self, features: np.ndarray) -> float | None:
         """P(on an object of the item's kind), None without a kind model."""
-        return None if self.kind is None else self.kind(features)
+        return None if self.kind is None else self.kind(self.inputs(features))
 
     def to_json(self) -> dict[str, Any]:
         out = {"item": self.item.to_json(), "task": self.task.to_json()}
@@ -91,6 +108,15 @@ class Calibration:
 
     models: dict[str, ModePair] = field(default_factory=dict)
     info: dict[str, Any] = field(default_factory=dict)
+    features: tuple[str, ...] = FEATURES
+    """The names of the item and kind models' inputs, in weight order (a subset of `FEATURES`)."""
+
+    def __post_init__(self) -> None:
+        # Every mode's models read the file's features.
+        columns = tuple(FEATURES.index(n) for n in self.features)
+        columns_or_all = None if columns == tuple(range(len(FEATURES))) else columns
+        models = {k: replace(m, columns=columns_or_all) for k, m in self.models.items()}
+        object.__setattr__(self, "models", models)
 
     def model(self, strategy: str) -> ModePair | None:
         return self.models.get(strategy)
@@ -98,7 +124,7 @@ class Calibration:
     def to_json(self) -> dict[str, Any]:
         return {
             "format": CALIBRATION_FORMAT,
-            "features": list(FEATURES),
+            "features": list(self.features),
             "models": {k: m.to_json() for k, m in sorted(self.models.items())},
             "info": self.info,
         }
@@ -109,13 +135,21 @@ class Calibration:
         require(
             obj.get("format") == CALIBRATION_FORMAT, path, f"format must be '{CALIBRATION_FORMAT}'"
         )
-        require(obj.get("features") == list(FEATURES), path, f"features must be {list(FEATURES)}")
+        names = obj.get("features")
+        require(
+            isinstance(names, list)
+            and len(names) > 0
+            and all(isinstance(n, str) and n in FEATURES for n in names)
+            and len(set(names)) == len(names),
+            path,
+            f"features must be a non-empty list of distinct names among {list(FEATURES)}",
+        )
         models = {}
         require(isinstance(obj.get("models"), dict), path, "'models' must be an object")
         for name, pair in obj["models"].items():
             require(isinstance(pair, dict), path, f"models.{name} must be an object")
             parts: dict[str, Logistic] = {}
-            for part, size in (("item", len(FEATURES)), ("task", 1), ("kind", len(FEATURES))):
+            for part, size in (("item", len(names)), ("task", 1), ("kind", len(names))):
                 m = pair.get(part)
                 if part == "kind" and m is None:
                     continue  # optional (files before the kind model)
@@ -132,10 +166,14 @@ class Calibration:
                 )
                 parts[part] = Logistic(tuple(float(v) for v in w), float(b))
             models[str(name)] = ModePair(
-                item=parts["item"], task=parts["task"], kind=parts.get("kind")
+                item=parts["item"],
+                task=parts["task"],
+                kind=parts.get("kind"),
             )
         info = obj.get("info", {})
-        return cls(models=models, info=info if isinstance(info, dict) else {})
+        return cls(
+            models=models, info=info if isinstance(info, dict) else {}, features=tuple(names)
+        )
 
 
 _SHIPPED: Calibration | None = None
