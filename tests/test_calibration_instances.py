@@ -151,3 +151,55 @@ def test_weights_must_match_the_files_features(tmp_path):
 def test_the_shipped_calibration_reads_the_instance_features():
     shipped = load_calibration()
     assert "log_instances" in shipped.features and "instance_log_posterior" in shipped.features
+
+
+@pytest.fixture(scope="module")
+def twin_house():
+    """A twin-heavy gt house in grounding mode with the default row (its evidence and case)."""
+    from ashita.backends.embedding import make_encoder
+    from ashita.backends.llm import make_llm
+    from ashita.eval.cases import build_house_cases
+    from ashita.eval.methods import get_method
+    from ashita.eval.world import HouseConfig, Setting
+    from ashita.pipeline import Mode
+
+    encoder = make_encoder()
+    config = HouseConfig(twin_heavy=True)
+    case = build_house_cases(2, config, encoder, "h", n_tasks=4, settings=(Setting.GT,))[0]
+    llm = make_llm("offline", encoder_spec=encoder.spec)
+    result = get_method("ashita").predict.run(case, llm, encoder, Mode.GROUNDING)
+    return case, result
+
+
+def test_pipeline_evidence_counts_the_kinds_instances(twin_house):
+    case, result = twin_house
+    from ashita.hierarchy.absence import same_kind
+
+    evidence = result.assessment.evidence
+    assert evidence
+    several = 0
+    for ev in evidence.values():
+        assert ev.instances >= 0 and 0.0 < ev.instance_posterior <= 1.0
+        if not ev.kind_match:
+            # Its primitive is not of the item's kind: no instance of the kind to weigh it against.
+            assert ev.instance_posterior == 1.0
+            continue
+        assert ev.instances >= 1
+        if ev.instances == 1:
+            assert ev.instance_posterior == 1.0
+        else:
+            several += 1
+            assert ev.instance_posterior < 1.0
+        # In gt the map's names are the objects' labels and an object's primitives touch: the
+        # instances the map shows are the house's objects of the item's kind.
+        assert ev.instances == sum(1 for o in case.objects if same_kind(ev.name, o.label))
+    assert several > 0  # a twin-heavy house has items whose kind has several instances
+    # The calibrated confidences are the shipped model's on these features.
+    from ashita.hierarchy.calibration import load_calibration
+
+    model = load_calibration().model("context")
+    for _, sub in result.hierarchy.subtasks():
+        for item in sub.items:
+            if item.grounding is not None and item.id in evidence:
+                p = model.item_probability(evidence[item.id].features())
+                assert item.grounding.confidence == pytest.approx(p)
