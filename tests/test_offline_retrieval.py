@@ -193,9 +193,17 @@ def test_a_verb_that_names_an_object_is_a_verb_before_its_object(reasoner):
     assert reasoner.acted_on_items("switch everything off before we leave") == []
     assert reasoner.acted_on_items("switch the lamp on") == ["lamp"]
     assert reasoner.acted_on_items("dress the bed with clean sheets") == ["bed", "bed sheet"]
-    # Named as a thing it stays one.
+    # Named as a thing it stays one: a verb opens its clause, a noun follows a determiner or a
+    # modifier (then "on", "that", ... start a phrase of its own).
     assert reasoner.acted_on_items("press the switch by the door") == ["switch"]
     assert reasoner.acted_on_items("flip the light switch") == ["light switch"]
+    assert reasoner.acted_on_items("press the switch on the wall") == ["switch"]
+    assert reasoner.acted_on_items("hang the dress on the hanger") == ["dress", "hanger"]
+    assert reasoner.mentioned_items("flip the switch that turns on the fan") == ["switch", "fan"]
+    from ashita.backends.llm.offline import _kinds_in
+    from ashita.text.kinds import exact_kind_of
+
+    assert exact_kind_of("switch") in _kinds_in("flip the light switch off")
 
 
 def test_words_that_only_pick_a_room_do_not_match_tasks():
@@ -326,6 +334,17 @@ def test_named_objects_suffice_for_an_explicit_instruction(reasoner):
     assert set(targets) == {"coffee machine", "cup"}
 
 
+def test_explicit_steps_keep_step_scores_beside_weighted_activity_names(reasoner):
+    # The step/activity decision of score_items compares like with like (plain word overlap): the
+    # weighted names' match must not make a whole activity's items required for one step.
+    from ashita.backends.llm.offline import REQUIRED
+
+    scores = reasoner.score_items_for(["bowl", "microwave", "plate", "refrigerator"],
+                                      "put the bowl in the microwave")  # fmt: skip
+    assert scores["bowl"] >= REQUIRED - 1e-9 and scores["microwave"] >= REQUIRED - 1e-9
+    assert scores["plate"] < 0.8 and scores["refrigerator"] < 0.8
+
+
 def test_rare_words_weigh_more_in_a_match_with_activity_names():
     from ashita.backends.llm.offline import OfflineConfig, _weighted_dice
 
@@ -353,7 +372,9 @@ def test_one_activity_gives_at_most_activity_steps_steps():
         r = OfflineReasoner(config=OfflineConfig(activity_steps=limit))
         steps = r.initial_steps("time for bed", scene)
         assert sum(s["activity"] == "bedtime routine" for s in steps) == most, (limit, steps)
-    with pytest.raises(Exception, match="activity_steps"):
+    from ashita.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="activity_steps"):
         OfflineConfig(activity_steps=-1)
 
 

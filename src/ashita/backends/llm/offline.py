@@ -10,8 +10,9 @@ never the prompt, so its answers are JSON that goes through the same validation 
 
 Per question:
 - initial_hierarchy: the best-matching activity's subtasks (two activities when both match about
-  equally well), at most `max_subtasks` (`quick_subtasks` for a "quick" task); an item is listed
-  under its first step only.
+  equally well), at most `activity_steps` of one activity and `max_subtasks` in all
+  (`quick_subtasks` for a "quick" task); an item is listed under its first step only. Activity
+  names are matched with word overlap weighted by inverse document frequency (`idf_overlap`).
 - score_items: an item required by the best-matching known subtask (or activity, for a task text)
   scores about 0.9, one related through the activity scores between 0.3 and 0.85 depending on how,
   an unrelated one about 0.1; shrunk towards a plain embedding similarity when the action text matches
@@ -28,6 +29,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -50,10 +52,16 @@ from ashita.text.vocab import content_words as _content
 from ashita.text.vocab import stem as _stem
 from ashita.text.vocab import stemmed_words as _words
 
+OFFLINE_REVISION = 2
+"""Revision of the reasoner's answering code, part of its answers' cache name: bump it whenever
+the default answers change without the knowledge changing (a rule, a default setting), so that a
+cached answer of the earlier code is never served as the new one's."""
+
 
 def offline_cache_spec(knowledge_digest: str, encoder_spec: str) -> str:
-    """What names the offline reasoner's answers: its knowledge file's version and its encoder."""
-    return f"offline@{knowledge_digest[:16]}+{encoder_spec}"
+    """What names the offline reasoner's answers: its code revision, its knowledge file's version
+    and its encoder."""
+    return f"offline@r{OFFLINE_REVISION}:{knowledge_digest[:16]}+{encoder_spec}"
 
 
 @dataclass(frozen=True)
@@ -185,14 +193,14 @@ def _weighted_dice(
     query: frozenset[str], targets: Sequence[frozenset[str]], weight: dict[str, float]
 ) -> np.ndarray:
     """Dice with word weights: 2 w(Q & T) / (w(Q) + w(T)); a query word `weight` lacks weighs 0."""
-    wq = sum(weight.get(t, 0.0) for t in query)
+    wq = math.fsum(weight.get(t, 0.0) for t in query)  # exactly rounded: no set-order effect
     if wq <= 0.0:
         return np.zeros(len(targets))
     out = np.zeros(len(targets))
     for k, t in enumerate(targets):
         if t:
-            shared = sum(weight.get(x, 0.0) for x in query & t)
-            out[k] = 2.0 * shared / (wq + sum(weight.get(x, 0.0) for x in t))
+            shared = math.fsum(weight.get(x, 0.0) for x in query & t)
+            out[k] = 2.0 * shared / (wq + math.fsum(weight.get(x, 0.0) for x in t))
     return out
 
 
@@ -255,11 +263,22 @@ _OBJECT_OPENERS = frozenset(
 """Words that open a verb's object (or its particle): after them the word before is a verb."""
 
 
+_CLAUSE_OPENERS = frozenset("and then please to or also just now first next so".split())
+"""Words after which an imperative verb opens a clause ("lock up *and* switch every light off")."""
+
+
 def _verb_at(raw: Sequence[str], k: int) -> bool:
     """Whether the word at `k` of `raw` (lower-case words of a text) is used as a verb: one of
-    `_VERB_SENSE` followed by a determiner, quantifier, pronoun or particle ("lock up and switch
-    every light off": no switch to find; "switch the lamp on": the lamp)."""
-    return raw[k] in _VERB_SENSE and k + 1 < len(raw) and raw[k + 1] in _OBJECT_OPENERS
+    `_VERB_SENSE` opening a clause (first, or after `_CLAUSE_OPENERS`) and followed by a
+    determiner, quantifier, pronoun or particle ("lock up and switch every light off": no switch
+    to find; "switch the lamp on": the lamp; but "hang the dress on the hanger", "press the switch
+    on the wall": the dress, the switch)."""
+    return (
+        raw[k] in _VERB_SENSE
+        and (k == 0 or raw[k - 1] in _CLAUSE_OPENERS)
+        and k + 1 < len(raw)
+        and raw[k + 1] in _OBJECT_OPENERS
+    )
 
 
 def _kinds_in(text: str) -> frozenset[str]:
@@ -618,7 +637,9 @@ class OfflineReasoner:
 
         The `retrieve` best activities are read in order of match; the best joins when it fits
         (match >= `fit_threshold`), another when its match is >= `merge_ratio` of the best (and >=
-        `agree_threshold`), each adding the steps whose target is not yet acted on. With `scene` (names of objects the scene holds), items are renamed to
+        `agree_threshold`), each adding at most `activity_steps` of its steps whose target is not
+        yet acted on; a weaker one does not join a task that names objects the scene holds
+        (`named_suffice`). With `scene` (names of objects the scene holds), items are renamed to
         the scene's names for their kinds, a step whose target the scene lacks is left out and so
         is a supporting item it lacks; objects the knowledge lists as serving a chosen activity
         get steps of their own (`relevance_step`). When no activity fits, or none of the fitting
@@ -1009,17 +1030,22 @@ class OfflineReasoner:
         cfg = self.config
         act = self.activity_scores(action)
         sub = self.subtask_scores(action)
-        best_sub, best_act = float(sub.max()), float(act.max())
+        # Step against activity, both matched alike (plain word overlap, as in `initial_steps`):
+        # the weighted names' match runs higher and would draw explicit steps to whole activities.
+        by_name, by_step = self._activity_matches(action, weighted=False)
+        plain = np.maximum(by_name, cfg.subtask_to_activity * by_step) * self._act_weight
+        best_sub, best_plain = float(sub.max()), float(plain.max())
         low, high = cfg.confident_match
-        confidence = float(np.clip((max(best_sub, best_act) - low) / (high - low), 0.0, 1.0))
+        confidence = float(np.clip((max(best_sub, best_plain) - low) / (high - low), 0.0, 1.0))
         mentioned = set(self.mentioned_items(action))
         action_words = _content(action)
-        subtask_mode = best_sub >= best_act
+        subtask_mode = best_sub >= best_plain
         if subtask_mode:
             top = [int(j) for j in np.flatnonzero(sub >= best_sub - cfg.tie_margin)]
             required = {i for j in top for i in self._subtasks[j].items}
             activities = sorted({int(self._act_of_subtask[j]) for j in top})
         else:
+            best_act = float(act.max())
             activities = [int(a) for a in np.flatnonzero(act >= best_act - cfg.tie_margin)]
             required = set()
         names = [self._activities[a].name for a in activities]
