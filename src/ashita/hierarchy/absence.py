@@ -262,9 +262,7 @@ def collect_evidence(
         # `general_names_confirm`, a name more general than the item's does not confirm its kind.
         close = [bank_name for bank_name, sim in best if sim >= top - config.name_tolerance]
         kind = any(
-            (same_kind(name, n) or (k == 0 and head_related(name, n)))
-            and (config.general_names_confirm or not broader(n, name))
-            for k, n in enumerate(close)
+            _names_kind(name, n, k == 0, config.general_names_confirm) for k, n in enumerate(close)
         )
         conflict = not kind and all(kinds_unrelated(name, n) for n in close)
         others = np.delete(s, row)
@@ -355,8 +353,9 @@ def instance_posterior(
 
 @functools.lru_cache(maxsize=65536)
 def _names_kind(item: str, bank_name: str, first: bool, general_names_confirm: bool) -> bool:
-    """A primitive's nearest name `bank_name` makes it of the item's kind (as in `collect_evidence`:
-    the compound relation only for its best name, `first`)."""
+    """A primitive's nearest name `bank_name` makes it of the item's kind (`Evidence.kind_match`):
+    the same kind, or the compound relation for its best name only (`first`), and not a more
+    general name unless `general_names_confirm`."""
     return (same_kind(item, bank_name) or (first and head_related(item, bank_name))) and (
         general_names_confirm or not broader(bank_name, item)
     )

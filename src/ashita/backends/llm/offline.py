@@ -204,6 +204,24 @@ def _weighted_dice(
     return out
 
 
+@dataclass(frozen=True)
+class _TextMatch:
+    """A text's match to the knowledge (`OfflineReasoner._text_match`); arrays are read-only."""
+
+    by_name: np.ndarray
+    """(n_activities,) match to each activity's names (IDF-weighted overlap with `idf_overlap`)."""
+    by_name_plain: np.ndarray
+    """(n_activities,) the same with plain word overlap, comparable with `by_step`."""
+    by_step: np.ndarray
+    """(n_activities,) match to each activity's best subtask (before `subtask_to_activity`)."""
+    subtasks: np.ndarray
+    """(n_subtasks,) match to each known subtask description."""
+
+
+_MATCH_CACHE = 256
+"""Texts whose matches an `OfflineReasoner` keeps."""
+
+
 _NOT_AN_OBJECT = frozenset("set watch match drink work lock collection can".split())
 """Words that name an object kind but in task texts are mostly verbs or senses of no object ("set up
 the room" is no television set, "watch the match" no wristwatch)."""
@@ -390,6 +408,7 @@ class OfflineReasoner:
         self._steps_on: dict[str, list[int]] = {}
         for j, sub in enumerate(self._subtasks):
             self._steps_on.setdefault(sub.items[0], []).append(j)
+        self._match_cache: dict[str, _TextMatch] = {}
         self._built = True
 
     def _source_weight(self, activity) -> float:
@@ -411,42 +430,56 @@ class OfflineReasoner:
         assert self._encoder is not None  # set by _build
         return np.asarray(self._encoder.encode(list(texts)), dtype=np.float64)
 
-    def _match(
-        self,
-        text: str,
-        emb: np.ndarray,
-        words: Sequence[frozenset[str]],
-        weight: dict[str, float] | None = None,
-    ) -> np.ndarray:
-        text = strip_location(text)
+    def _text_match(self, text: str) -> _TextMatch:
+        """How `text` matches every activity and subtask, computed once per text (the reasoner
+        asks about the same task or step many times; the last `_MATCH_CACHE` texts are kept)."""
+        self._build()
+        hit = self._match_cache.get(text)
+        if hit is not None:
+            return hit
+        stripped = strip_location(text)
         w = self.config.embedding_weight
-        cosine = emb @ self._encode([text])[0]
-        query = _match_words(text)
-        overlap = _dice(query, words) if weight is None else _weighted_dice(query, words, weight)
-        return w * cosine + (1.0 - w) * overlap
+        emb = self._encode([stripped])[0]
+        query = _match_words(stripped)
+        cosine = self._variant_emb @ emb
+        plain = w * cosine + (1.0 - w) * _dice(query, self._variant_words)
+        weighted = (
+            w * cosine + (1.0 - w) * _weighted_dice(query, self._variant_words, self._idf)
+            if self.config.idf_overlap
+            else plain
+        )
+        subtasks = w * (self._subtask_emb @ emb) + (1.0 - w) * _dice(query, self._subtask_words)
+
+        def per_activity(of: np.ndarray, values: np.ndarray) -> np.ndarray:
+            out = np.full(len(self._activities), -np.inf)
+            np.maximum.at(out, of, values)
+            out.setflags(write=False)
+            return out
+
+        subtasks.setflags(write=False)
+        match = _TextMatch(
+            by_name=per_activity(self._act_of_variant_arr, weighted),
+            by_name_plain=per_activity(self._act_of_variant_arr, plain),
+            by_step=per_activity(self._act_of_subtask, subtasks),
+            subtasks=subtasks,
+        )
+        if len(self._match_cache) >= _MATCH_CACHE:
+            self._match_cache.pop(next(iter(self._match_cache)))
+        self._match_cache[text] = match
+        return match
+
+    def _activity_score(self, by_name: np.ndarray, by_step: np.ndarray) -> np.ndarray:
+        """An activity's match: its names', or its best subtask's discounted, source-weighted."""
+        return np.maximum(by_name, self.config.subtask_to_activity * by_step) * self._act_weight
 
     def activity_scores(self, text: str) -> np.ndarray:
         """(n_activities,) match of `text` to each activity (its names, or its best subtask)."""
-        by_name, by_step = self._activity_matches(text)
-        return np.maximum(by_name, self.config.subtask_to_activity * by_step) * self._act_weight
-
-    def _activity_matches(self, text: str, weighted: bool = True) -> tuple[np.ndarray, np.ndarray]:
-        """(n_activities,) twice: the match of `text` to each activity's names, and its match to
-        the activity's best subtask (undiscounted: before `subtask_to_activity`). `weighted`
-        False: the names' match with plain word overlap, as the subtasks' (to compare the two)."""
-        self._build()
-        weight = self._idf if self.config.idf_overlap and weighted else None
-        variant = self._match(text, self._variant_emb, self._variant_words, weight)
-        by_name = np.full(len(self._activities), -np.inf)
-        np.maximum.at(by_name, self._act_of_variant_arr, variant)
-        by_subtask = np.full(len(self._activities), -np.inf)
-        np.maximum.at(by_subtask, self._act_of_subtask, self.subtask_scores(text))
-        return by_name, by_subtask
+        match = self._text_match(text)
+        return self._activity_score(match.by_name, match.by_step)
 
     def subtask_scores(self, text: str) -> np.ndarray:
         """(n_subtasks,) match of `text` to each known subtask description."""
-        self._build()
-        return self._match(text, self._subtask_emb, self._subtask_words)
+        return self._text_match(text).subtasks
 
     def resolve_item(self, name: str) -> str | None:
         """The known item a name denotes: exact name or synonym, head noun, or close embedding."""
@@ -686,7 +719,8 @@ class OfflineReasoner:
 
         # Names against steps, both matched alike (plain word overlap): which of the two the task
         # reads as.
-        by_name, by_step = self._activity_matches(task, weighted=False)
+        match = self._text_match(task)
+        by_name, by_step = match.by_name_plain, match.by_step
         # The task matches one of the best activity's steps (undiscounted) better than the
         # activity's names ("close the curtains", a step of the bedtime routine): it asks for that
         # step, so the routine's other steps, its serving objects and further activities stay out.
@@ -1028,12 +1062,12 @@ class OfflineReasoner:
     def score_items_for(self, items: Sequence[str], action: str) -> dict[str, float]:
         """Score of each item being required for `action` (see the module docstring)."""
         cfg = self.config
-        act = self.activity_scores(action)
-        sub = self.subtask_scores(action)
+        match = self._text_match(action)
+        act = self._activity_score(match.by_name, match.by_step)
+        sub = match.subtasks
         # Step against activity, both matched alike (plain word overlap, as in `initial_steps`):
         # the weighted names' match runs higher and would draw explicit steps to whole activities.
-        by_name, by_step = self._activity_matches(action, weighted=False)
-        plain = np.maximum(by_name, cfg.subtask_to_activity * by_step) * self._act_weight
+        plain = self._activity_score(match.by_name_plain, match.by_step)
         best_sub, best_plain = float(sub.max()), float(plain.max())
         low, high = cfg.confident_match
         confidence = float(np.clip((max(best_sub, best_plain) - low) / (high - low), 0.0, 1.0))
