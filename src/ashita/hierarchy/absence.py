@@ -371,7 +371,13 @@ def _with_instances(
     evidence: dict[str, Evidence],
 ) -> dict[str, Evidence]:
     """The evidence (and its alternatives) with `instances` and `instance_posterior` set."""
-    from ashita.hierarchy.context import load_rooms, mentioned_room
+    from ashita.hierarchy.context import (
+        RoomMention,
+        load_rooms,
+        room_anchor_rows,
+        room_cells,
+        room_mention,
+    )
 
     k = min(config.nearest_names, bank.shape[1])
     order = np.argsort(-bank, axis=1, kind="stable")[:, :k]  # (N, k) nearest names
@@ -400,7 +406,8 @@ def _with_instances(
     def centre(g: Grounding | None) -> np.ndarray | None:
         return None if g is None else np.asarray(g.center, dtype=np.float64)
 
-    anchor_cache: dict[int, np.ndarray] = {}
+    anchor_cache: dict[RoomMention, np.ndarray] = {}
+    cells: list | None = None
     context: dict[str, tuple[np.ndarray | None, np.ndarray | None]] = {}
     for task in hierarchy.without_null_task().tasks:
         targets = {}
@@ -413,16 +420,18 @@ def _with_instances(
                 targets[sub.id] = centre(
                     max(grounded, key=lambda g: g.confidence) if grounded else None
                 )
-        task_room = mentioned_room(task.description, rooms)
+        task_room = room_mention(task.description, rooms)
         for sub in task.subtasks:
             others = [c for sid, c in targets.items() if sid != sub.id and c is not None]
-            room = mentioned_room(sub.description, rooms)
+            room = room_mention(sub.description, rooms)
             room = task_room if room is None else room
             anchors = None
             if room is not None:
                 if room not in anchor_cache:
-                    marks = set(rooms[room].anchors)
-                    anchor_cache[room] = prims.centers[[lab in marks for lab in labels]]
+                    if room.rank is not None and cells is None:
+                        cells = room_cells(prims, labels, rooms)
+                    rows = room_anchor_rows(prims, labels, rooms, room, cells)
+                    anchor_cache[room] = prims.centers[rows]
                 anchors = anchor_cache[room]
             for item in sub.items:
                 task_centre = np.median(np.stack(others), axis=0) if others else None

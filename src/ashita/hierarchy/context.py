@@ -50,6 +50,10 @@ class ContextConfig:
     room_anchors: bool = True
     """Room words in a step's (else its task's) text ("the kitchen sink", "in the guest bathroom")
     pull its items towards the furniture that marks such a room (`rooms.json`)."""
+    room_ranks: bool = True
+    """A rank word before the room word ("the main bathroom", "the guest bedroom") picks one room
+    of the kind by its size, estimated from the map's furniture (`room_cells`): the pull is then
+    towards that room's anchors only. Off: any room of the kind pulls alike."""
     distinct_twins: bool = True
     """Items of one task with the same name (two steps each needing "a plant") take different
     instances while there are enough: a task names an object twice for two objects. With
@@ -100,10 +104,12 @@ def _anchor_tree(marks: np.ndarray):
 
 @dataclass(frozen=True)
 class RoomKind:
-    """A kind of room: the words that name it and the furniture that marks it."""
+    """A kind of room: the words that name it, the furniture that marks it, and the fixtures of
+    which one such room has one (`seeds`: a bathroom's toilet, a bedroom's bed)."""
 
     words: tuple[str, ...]
     anchors: tuple[str, ...]
+    seeds: tuple[str, ...] = ()
 
 
 def load_rooms() -> tuple[RoomKind, ...]:
@@ -114,33 +120,142 @@ def load_rooms() -> tuple[RoomKind, ...]:
     doc = json.loads(
         (resources.files("ashita.hierarchy") / "rooms.json").read_text(encoding="utf-8")
     )
-    return tuple(RoomKind(tuple(r["words"]), tuple(r["anchors"])) for r in doc["rooms"])
+    return tuple(
+        RoomKind(tuple(r["words"]), tuple(r["anchors"]), tuple(r.get("seeds", ())))
+        for r in doc["rooms"]
+    )
+
+
+#: Words that pick one room of several of a kind, as its rank by size (0 the largest, -1 the
+#: smallest): "the main bathroom" is the largest bathroom, "the guest bedroom" the smallest bedroom.
+RANK_WORDS: dict[str, int] = {
+    "main": 0, "master": 0, "largest": 0, "biggest": 0, "big": 0, "large": 0, "larger": 0,
+    "bigger": 0, "principal": 0, "second": 1, "third": 2, "fourth": 3, "guest": -1, "spare": -1,
+    "smallest": -1, "small": -1, "smaller": -1, "little": -1,
+}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class RoomMention:
+    """The room a text names: its kind (index into the room vocabulary) and, when the text picks
+    one room of the kind by a rank word ("the guest bathroom"), its rank by size."""
+
+    kind: int
+    rank: int | None = None
+
+
+def room_mention(text: str, rooms: tuple[RoomKind, ...]) -> RoomMention | None:
+    """The room kind a text names (the longest matching room word wins) and its rank word: the
+    word just before the room word ("the main bedroom"), or one inside it ("guest room")."""
+    import re
+
+    words = re.sub(r"[^a-z]+", " ", text.lower()).split()
+    lowered = " " + " ".join(words) + " "
+    best, best_word = None, ""
+    for k, room in enumerate(rooms):
+        for word in room.words:
+            if f" {word} " in lowered and len(word) > len(best_word):
+                best, best_word = k, word
+    if best is None:
+        return None
+    rank = next((RANK_WORDS[w] for w in best_word.split() if w in RANK_WORDS), None)
+    if rank is None:
+        before = lowered[: lowered.index(f" {best_word} ")].split()
+        rank = RANK_WORDS.get(before[-1]) if before else None
+    return RoomMention(best, rank)
 
 
 def mentioned_room(text: str, rooms: tuple[RoomKind, ...]) -> int | None:
     """Index of the room kind a text names (the longest matching room word wins), else None."""
-    import re
-
-    lowered = " " + re.sub(r"[^a-z]+", " ", text.lower()) + " "
-    best, best_len = None, 0
-    for k, room in enumerate(rooms):
-        for word in room.words:
-            if f" {word} " in lowered and len(word) > best_len:
-                best, best_len = k, len(word)
-    return best
+    found = room_mention(text, rooms)
+    return None if found is None else found.kind
 
 
-def room_anchor_positions(
-    prims: PrimitiveSet, word_labels: list[str], room: RoomKind
-) -> np.ndarray:
-    """Centres of primitives whose nearest word-bank name is one of the room's anchors: (M, 3).
+#: Farthest a primitive lies (metres, in plan) from a room's seed to count as part of that room.
+ROOM_REACH = 6.0
 
-    The word bank labels every primitive against several hundred household names, so an absent
-    anchor ("bathtub") is never forced onto the least dissimilar primitive.
+
+def room_cells(
+    prims: PrimitiveSet, word_labels: list[str], rooms: tuple[RoomKind, ...]
+) -> list[tuple[int, np.ndarray, float]]:
+    """The rooms a map shows, estimated from its furniture: (kind, member rows, plan area) each.
+
+    Every instance of a room kind's seed (a connected group of touching primitives named so by
+    the word bank) starts a room; every other primitive, building structure aside, joins the
+    nearest seed within `ROOM_REACH` in plan, a Voronoi partition of the map by the seeds. A
+    room's area is that of the plan bounding box of its members. Ordered by kind, then position.
     """
-    anchors = set(room.anchors)
-    marks = np.asarray([label in anchors for label in word_labels], dtype=bool)
-    return prims.centers[marks]
+    from ashita.text.vocab import is_structure
+
+    seeds: list[tuple[int, np.ndarray]] = []  # (kind, (2,) plan position)
+    for kind, room in enumerate(rooms):
+        marks = set(room.seeds)
+        rows = np.flatnonzero([label in marks for label in word_labels])
+        if rows.size == 0:
+            continue
+        lo, hi = prims.mins[rows] - 0.025, prims.maxs[rows] + 0.025
+        _, component = connected_components(touching_pairs(lo, hi), directed=False)
+        found = [
+            prims.centers[rows[component == c], :2].mean(axis=0) for c in range(component.max() + 1)
+        ]
+        seeds += [(kind, p) for p in sorted(found, key=lambda p: (float(p[0]), float(p[1])))]
+    if not seeds:
+        return []
+    where = np.stack([p for _, p in seeds])
+    free = np.flatnonzero([not is_structure(label) for label in word_labels])
+    dist = np.linalg.norm(prims.centers[free, None, :2] - where[None, :, :], axis=2)
+    nearest = np.argmin(dist, axis=1)
+    near_enough = dist[np.arange(free.size), nearest] <= ROOM_REACH
+    floors = np.flatnonzero([label == "floor" for label in word_labels])
+    out = []
+    for s, (kind, at) in enumerate(seeds):
+        members = free[(nearest == s) & near_enough]
+        if members.size == 0:
+            continue
+        under = floors[
+            np.all(prims.mins[floors, :2] <= at, axis=1)
+            & np.all(at <= prims.maxs[floors, :2], axis=1)
+        ]
+        if under.size:  # a floor segment under the seed bounds its room better than its furniture
+            area = float(np.min(np.prod(prims.maxs[under, :2] - prims.mins[under, :2], axis=1)))
+        else:
+            lo, hi = prims.mins[members, :2].min(axis=0), prims.maxs[members, :2].max(axis=0)
+            area = float(np.prod(hi - lo))
+        out.append((kind, members, area))
+    return out
+
+
+def ranked_room(
+    cells: list[tuple[int, np.ndarray, float]], kind: int, rank: int
+) -> np.ndarray | None:
+    """Member rows of the room of `kind` that has `rank` by area (0 the largest, -1 the smallest;
+    clipped to the rooms there are), or None when the map shows fewer than two such rooms."""
+    of_kind = [(area, k, rows) for k, (c, rows, area) in enumerate(cells) if c == kind]
+    if len(of_kind) < 2:
+        return None
+    of_kind.sort(key=lambda t: (-t[0], t[1]))
+    pick = min(rank, len(of_kind) - 1) if rank >= 0 else max(len(of_kind) + rank, 0)
+    return of_kind[pick][2]
+
+
+def room_anchor_rows(
+    prims: PrimitiveSet,
+    word_labels: list[str],
+    rooms: tuple[RoomKind, ...],
+    mention: RoomMention,
+    cells: list[tuple[int, np.ndarray, float]] | None = None,
+) -> np.ndarray:
+    """Rows of the primitives that mark the room a text names: its kind's anchors and seeds, and
+    with a rank word ("the guest bathroom") only those inside the room of that rank by size, when
+    the map shows several rooms of the kind (`room_cells`)."""
+    room = rooms[mention.kind]
+    marks = set(room.anchors) | set(room.seeds)
+    rows = np.flatnonzero([label in marks for label in word_labels])
+    if mention.rank is None or not room.seeds:
+        return rows
+    cells = room_cells(prims, word_labels, rooms) if cells is None else cells
+    inside = ranked_room(cells, mention.kind, mention.rank)
+    return rows if inside is None else np.intersect1d(rows, inside)
 
 
 @dataclass(frozen=True)
@@ -353,15 +468,15 @@ class ContextChoice:
 
 def item_rooms(
     index: EntityIndex, rooms: tuple[RoomKind, ...], step_weight: float
-) -> dict[int, tuple[int, float]]:
-    """Item position -> (room kind its step, else its task, names; weight of that evidence)."""
-    step_room: dict[str, int | None] = {}
-    task_room: dict[str, int | None] = {}
+) -> dict[int, tuple[RoomMention, float]]:
+    """Item position -> (room its step, else its task, names; weight of that evidence)."""
+    step_room: dict[str, RoomMention | None] = {}
+    task_room: dict[str, RoomMention | None] = {}
     for task in index.hierarchy.tasks:
-        task_room[task.id] = mentioned_room(task.description, rooms)
+        task_room[task.id] = room_mention(task.description, rooms)
         for sub in task.subtasks:
-            step_room[sub.id] = mentioned_room(sub.description, rooms)
-    out: dict[int, tuple[int, float]] = {}
+            step_room[sub.id] = room_mention(sub.description, rooms)
+    out: dict[int, tuple[RoomMention, float]] = {}
     for j in range(len(index.item_ids)):
         sub_id = index.subtask_ids[index.item_subtask[j]]
         task_id = index.task_ids[index.item_task[j]]
@@ -393,19 +508,31 @@ def ground_in_context(
     that task and step texts name; without it rooms are ignored.
     """
     candidates = candidate_rows(index, bu, similarities, config.global_candidates)
-    anchors: dict[int, np.ndarray] = {}
+    anchors: dict[RoomMention, np.ndarray] = {}
     trees: dict = {}  # room -> k-d tree of its anchors, built on first use
-    rooms_of_items: dict[int, tuple[int, float]] = {}
+    rooms_of_items: dict[int, tuple[RoomMention, float]] = {}
     if config.room_anchors and encoder is not None:
         rooms = load_rooms()
         rooms_of_items = item_rooms(index, rooms, config.step_room_weight)
+        if not config.room_ranks:
+            rooms_of_items = {j: (RoomMention(m.kind), w) for j, (m, w) in rooms_of_items.items()}
         if rooms_of_items:
             from ashita.hierarchy.wordbank import WordBank
 
             bank = wordbank if wordbank is not None else WordBank.build(encoder)
             labels = list(bank.nearest_labels(prims.features))
-            for room in sorted({room for room, _ in rooms_of_items.values()}):
-                anchors[room] = room_anchor_positions(prims, labels, rooms[room])
+            mentions = {room for room, _ in rooms_of_items.values()}
+            cells = (
+                room_cells(prims, labels, rooms)
+                if any(m.rank is not None for m in mentions)
+                else []
+            )
+            for mention in sorted(
+                mentions, key=lambda m: (m.kind, -2 if m.rank is None else m.rank)
+            ):
+                anchors[mention] = prims.centers[
+                    room_anchor_rows(prims, labels, rooms, mention, cells)
+                ]
     scale = 2 * config.sigma**2
     names = [name_key(n) for n in index.item_names]
     null = index.is_null_item()
@@ -429,8 +556,8 @@ def ground_in_context(
             log_p = logits - logits.max() - np.log(np.sum(np.exp(logits - logits.max())))
             pos = np.stack([inst.position for inst in found])
             room_penalty = np.zeros(len(found))
-            room, weight = rooms_of_items.get(int(j), (-1, 0.0))
-            marks = anchors.get(room)
+            room, weight = rooms_of_items.get(int(j), (None, 0.0))
+            marks = anchors.get(room) if room is not None else None
             if marks is not None and marks.shape[0]:
                 if room not in trees:
                     trees[room] = _anchor_tree(marks)

@@ -1,0 +1,86 @@
+"""Rank words that pick one room of several ("the guest bathroom", "the main bedroom")."""
+
+import numpy as np
+
+from ashita.data import PrimitiveSet
+from ashita.hierarchy.context import (
+    RoomMention,
+    load_rooms,
+    ranked_room,
+    room_anchor_rows,
+    room_cells,
+    room_mention,
+)
+
+ROOMS = load_rooms()
+BATH = next(k for k, r in enumerate(ROOMS) if "bathroom" in r.words)
+BED = next(k for k, r in enumerate(ROOMS) if "bedroom" in r.words)
+
+
+def test_rank_words_give_the_rank_by_size():
+    assert room_mention("give the guest bathroom a good scrub", ROOMS) == RoomMention(BATH, -1)
+    assert room_mention("get the main bedroom ready for the night", ROOMS) == RoomMention(BED, 0)
+    assert room_mention("make up the bed in the master bedroom", ROOMS) == RoomMention(BED, 0)
+    assert room_mention("vacuum the second bedroom", ROOMS) == RoomMention(BED, 1)
+    assert room_mention("air out the spare room", ROOMS) == RoomMention(BED, -1)  # in the word
+    assert room_mention("rinse the plates at the kitchen sink", ROOMS).rank is None
+    assert room_mention("clean the bathroom", ROOMS) == RoomMention(BATH, None)
+    assert room_mention("wipe the mirror", ROOMS) is None
+
+
+def _scene(extra: list[tuple[str, tuple[float, float, float], tuple[float, float, float]]]):
+    """Two bathrooms: a large one around (0, 0) (furniture over 3 x 3 m) and a small one around
+    (6, 0) (1.5 x 1.5 m); each has a toilet, a bathtub and a towel; plus `extra` primitives."""
+    rows = [
+        ("toilet", (0.0, 0.0, 0.4), (0.5, 0.7, 0.8)),
+        ("bathtub", (1.2, 1.2, 0.3), (0.8, 1.6, 0.6)),
+        ("towel", (-1.3, -1.3, 1.0), (0.4, 0.1, 0.6)),
+        ("toilet", (6.0, 0.0, 0.4), (0.5, 0.7, 0.8)),
+        ("bathtub", (6.6, 0.6, 0.3), (0.6, 0.6, 0.6)),
+        ("towel", (5.4, -0.6, 1.0), (0.4, 0.1, 0.6)),
+        *extra,
+    ]
+    n = len(rows)
+    rng = np.random.default_rng(0)
+    prims = PrimitiveSet(
+        ids=np.arange(n, dtype=np.int64),
+        centers=np.asarray([r[1] for r in rows], dtype=np.float64),
+        extents=np.asarray([r[2] for r in rows], dtype=np.float64),
+        features=rng.normal(size=(n, 8)).astype(np.float32),
+        encoder="test",
+    )
+    return prims, [r[0] for r in rows]
+
+
+def test_main_is_the_largest_room_and_guest_the_smallest():
+    prims, labels = _scene([])
+    cells = room_cells(prims, labels, ROOMS)
+    assert [(kind, sorted(rows.tolist())) for kind, rows, _ in cells] == [
+        (BATH, [0, 1, 2]),
+        (BATH, [3, 4, 5]),
+    ]
+    assert sorted(ranked_room(cells, BATH, 0).tolist()) == [0, 1, 2]
+    assert sorted(ranked_room(cells, BATH, -1).tolist()) == [3, 4, 5]
+    assert sorted(ranked_room(cells, BATH, 5).tolist()) == [3, 4, 5]  # clipped to the last
+    assert ranked_room(cells, BED, 0) is None  # no bedroom at all
+    # The pull of "the guest bathroom" is towards the small room's anchors only; no rank: both.
+    guest = room_anchor_rows(prims, labels, ROOMS, RoomMention(BATH, -1))
+    assert guest.tolist() == [3, 4]
+    assert room_anchor_rows(prims, labels, ROOMS, RoomMention(BATH)).tolist() == [0, 1, 3, 4]
+
+
+def test_one_room_of_the_kind_keeps_all_its_anchors():
+    prims, labels = _scene([])
+    labels[3] = "chair"  # the second toilet is gone: one bathroom
+    cells = room_cells(prims, labels, ROOMS)
+    assert ranked_room(cells, BATH, -1) is None
+    assert room_anchor_rows(prims, labels, ROOMS, RoomMention(BATH, -1)).tolist() == [0, 1, 4]
+
+
+def test_a_floor_under_the_seed_gives_the_room_its_area():
+    # The small room's floor says it is 4 x 4 m: larger than the other's furniture spread.
+    prims, labels = _scene([("floor", (6.0, 0.0, 0.0), (4.0, 4.0, 0.02))])
+    cells = room_cells(prims, labels, ROOMS)
+    areas = {sorted(rows.tolist())[0]: area for _, rows, area in cells}
+    assert areas[3] == 16.0
+    assert sorted(ranked_room(cells, BATH, 0).tolist()) == [3, 4, 5]  # the floor is not a member
