@@ -1,6 +1,7 @@
 """Rank words that pick one room of several ("the guest bathroom", "the main bedroom")."""
 
 import numpy as np
+import pytest
 
 from ashita.data import PrimitiveSet
 from ashita.hierarchy.context import (
@@ -77,10 +78,33 @@ def test_one_room_of_the_kind_keeps_all_its_anchors():
     assert room_anchor_rows(prims, labels, ROOMS, RoomMention(BATH, -1)).tolist() == [0, 1, 4]
 
 
-def test_a_floor_under_the_seed_gives_the_room_its_area():
-    # The small room's floor says it is 4 x 4 m: larger than the other's furniture spread.
-    prims, labels = _scene([("floor", (6.0, 0.0, 0.0), (4.0, 4.0, 0.02))])
+def test_a_floor_segment_is_a_room_with_the_floors_area():
+    # The small room's floor says it is 4 x 4 m: larger than the other's furniture spread. A
+    # floor without any room's furniture (a hallway, y 3..5) is no room.
+    prims, labels = _scene(
+        [
+            ("floor", (6.0, 0.0, 0.0), (4.0, 4.0, 0.02)),
+            ("floor", (3.0, 4.0, 0.0), (8.0, 2.0, 0.02)),
+            ("chair", (3.0, 4.0, 0.45), (0.5, 0.5, 0.9)),
+        ]
+    )
     cells = room_cells(prims, labels, ROOMS)
-    areas = {sorted(rows.tolist())[0]: area for _, rows, area in cells}
-    assert areas[3] == 16.0
-    assert sorted(ranked_room(cells, BATH, 0).tolist()) == [3, 4, 5]  # the floor is not a member
+    assert sorted((sorted(rows.tolist()), kind, area) for kind, rows, area in cells) == [
+        ([0, 1, 2], BATH, pytest.approx(3.1 * 3.35)),  # furniture: x -1.5..1.6, y -1.35..2.0
+        ([3, 4, 5], BATH, 16.0),  # over the floor (the floor itself is structure, no member)
+    ]
+    assert sorted(ranked_room(cells, BATH, 0).tolist()) == [3, 4, 5]
+
+
+def test_overlapping_floors_give_a_primitive_to_the_smallest():
+    prims, labels = _scene(
+        [
+            ("floor", (6.0, 0.0, 0.0), (2.0, 2.0, 0.02)),
+            ("floor", (4.0, 0.0, 0.0), (12.0, 6.0, 0.02)),  # covers both rooms
+        ]
+    )
+    cells = room_cells(prims, labels, ROOMS)
+    assert sorted((sorted(rows.tolist()), area) for _, rows, area in cells) == [
+        ([0, 1, 2], 72.0),
+        ([3, 4, 5], 4.0),
+    ]

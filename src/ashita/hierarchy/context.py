@@ -178,19 +178,39 @@ ROOM_REACH = 6.0
 def room_cells(
     prims: PrimitiveSet, word_labels: list[str], rooms: tuple[RoomKind, ...]
 ) -> list[tuple[int, np.ndarray, float]]:
-    """The rooms a map shows, estimated from its furniture: (kind, member rows, plan area) each.
+    """The rooms a map shows: (kind, member rows, plan area) each, ordered by kind, then position.
 
-    Every instance of a room kind's seed (a connected group of touching primitives named so by
-    the word bank) starts a room; every other primitive, building structure aside, joins the
-    nearest seed within `ROOM_REACH` in plan, a Voronoi partition of the map by the seeds. A
-    room's area is that of the plan bounding box of its members. Ordered by kind, then position.
+    Where the map has floor segments (primitives the word bank names "floor"), each floor is a
+    room: its members are the primitives over it (over the smallest floor, where floors overlap),
+    its kind the room kind most of whose anchors and seeds are among them, its area the floor's.
+    Elsewhere, rooms are estimated from the furniture: every instance of a room kind's seed (a
+    connected group of touching primitives named so) on no floor starts a room, and every other
+    primitive on no floor, building structure aside, joins the nearest seed within `ROOM_REACH`
+    in plan (a Voronoi partition by the seeds); the area is the plan bounding box of its members.
     """
     from ashita.text.vocab import is_structure
 
+    plan_lo, plan_hi = prims.mins[:, :2], prims.maxs[:, :2]
+    floors = np.flatnonzero([label == "floor" for label in word_labels])
+    floor_area = np.prod(plan_hi[floors] - plan_lo[floors], axis=1)
+    free = np.flatnonzero([not is_structure(label) for label in word_labels])
+    over = np.all(plan_lo[None, floors] <= prims.centers[free, None, :2], axis=2) & np.all(
+        prims.centers[free, None, :2] <= plan_hi[None, floors], axis=2
+    )  # (free, floors)
+    on_floor = np.full(free.size, -1, dtype=np.int64)  # position in `floors`, -1: on no floor
+    if floors.size:
+        on_floor = np.where(over.any(axis=1), np.where(over, floor_area, np.inf).argmin(axis=1), -1)
+    out: list[tuple[int, np.ndarray, float]] = []
+    marks = [set(room.anchors) | set(room.seeds) for room in rooms]
+    for f in np.lexsort((plan_lo[floors, 1], plan_lo[floors, 0])).tolist():
+        members = free[on_floor == f]
+        votes = [sum(word_labels[r] in kind_marks for r in members) for kind_marks in marks]
+        if members.size and max(votes) > 0:
+            out.append((int(np.argmax(votes)), members, float(floor_area[f])))
     seeds: list[tuple[int, np.ndarray]] = []  # (kind, (2,) plan position)
+    loose = free[on_floor == -1]
     for kind, room in enumerate(rooms):
-        marks = set(room.seeds)
-        rows = np.flatnonzero([label in marks for label in word_labels])
+        rows = loose[[word_labels[r] in room.seeds for r in loose]]
         if rows.size == 0:
             continue
         lo, hi = prims.mins[rows] - 0.025, prims.maxs[rows] + 0.025
@@ -199,30 +219,16 @@ def room_cells(
             prims.centers[rows[component == c], :2].mean(axis=0) for c in range(component.max() + 1)
         ]
         seeds += [(kind, p) for p in sorted(found, key=lambda p: (float(p[0]), float(p[1])))]
-    if not seeds:
-        return []
-    where = np.stack([p for _, p in seeds])
-    free = np.flatnonzero([not is_structure(label) for label in word_labels])
-    dist = np.linalg.norm(prims.centers[free, None, :2] - where[None, :, :], axis=2)
-    nearest = np.argmin(dist, axis=1)
-    near_enough = dist[np.arange(free.size), nearest] <= ROOM_REACH
-    floors = np.flatnonzero([label == "floor" for label in word_labels])
-    out = []
-    for s, (kind, at) in enumerate(seeds):
-        members = free[(nearest == s) & near_enough]
-        if members.size == 0:
-            continue
-        under = floors[
-            np.all(prims.mins[floors, :2] <= at, axis=1)
-            & np.all(at <= prims.maxs[floors, :2], axis=1)
-        ]
-        if under.size:  # a floor segment under the seed bounds its room better than its furniture
-            area = float(np.min(np.prod(prims.maxs[under, :2] - prims.mins[under, :2], axis=1)))
-        else:
-            lo, hi = prims.mins[members, :2].min(axis=0), prims.maxs[members, :2].max(axis=0)
-            area = float(np.prod(hi - lo))
-        out.append((kind, members, area))
-    return out
+    if seeds:
+        where = np.stack([p for _, p in seeds])
+        dist = np.linalg.norm(prims.centers[loose, None, :2] - where[None, :, :], axis=2)
+        nearest = np.argmin(dist, axis=1)
+        near_enough = dist[np.arange(loose.size), nearest] <= ROOM_REACH
+        for s, (kind, _) in enumerate(seeds):
+            members = loose[(nearest == s) & near_enough]
+            lo, hi = plan_lo[members].min(axis=0), plan_hi[members].max(axis=0)
+            out.append((kind, members, float(np.prod(hi - lo))))
+    return sorted(out, key=lambda cell: cell[0])
 
 
 def ranked_room(
