@@ -194,12 +194,13 @@ def room_cells(
     floors = np.flatnonzero([label == "floor" for label in word_labels])
     floor_area = np.prod(plan_hi[floors] - plan_lo[floors], axis=1)
     free = np.flatnonzero([not is_structure(label) for label in word_labels])
-    over = np.all(plan_lo[None, floors] <= prims.centers[free, None, :2], axis=2) & np.all(
-        prims.centers[free, None, :2] <= plan_hi[None, floors], axis=2
-    )  # (free, floors)
     on_floor = np.full(free.size, -1, dtype=np.int64)  # position in `floors`, -1: on no floor
-    if floors.size:
-        on_floor = np.where(over.any(axis=1), np.where(over, floor_area, np.inf).argmin(axis=1), -1)
+    best = np.full(free.size, np.inf)
+    at = prims.centers[free, :2]
+    for f in np.argsort(floor_area, kind="stable").tolist():  # a floor at a time: O(N) memory
+        over = np.all(plan_lo[floors[f]] <= at, axis=1) & np.all(at <= plan_hi[floors[f]], axis=1)
+        take = over & (floor_area[f] < best)
+        on_floor[take], best[take] = f, floor_area[f]
     out: list[tuple[int, np.ndarray, float]] = []
     marks = [set(room.anchors) | set(room.seeds) for room in rooms]
     for f in np.lexsort((plan_lo[floors, 1], plan_lo[floors, 0])).tolist():
@@ -220,12 +221,15 @@ def room_cells(
         ]
         seeds += [(kind, p) for p in sorted(found, key=lambda p: (float(p[0]), float(p[1])))]
     if seeds:
+        from scipy.spatial import cKDTree
+
         where = np.stack([p for _, p in seeds])
-        dist = np.linalg.norm(prims.centers[loose, None, :2] - where[None, :, :], axis=2)
-        nearest = np.argmin(dist, axis=1)
-        near_enough = dist[np.arange(loose.size), nearest] <= ROOM_REACH
+        dist, nearest = cKDTree(where).query(prims.centers[loose, :2])
+        near_enough = dist <= ROOM_REACH
         for s, (kind, _) in enumerate(seeds):
             members = loose[(nearest == s) & near_enough]
+            if members.size == 0:  # a seed at the same place as another
+                continue
             lo, hi = plan_lo[members].min(axis=0), plan_hi[members].max(axis=0)
             out.append((kind, members, float(np.prod(hi - lo))))
     return sorted(out, key=lambda cell: cell[0])
