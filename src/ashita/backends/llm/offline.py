@@ -52,7 +52,7 @@ from ashita.text.vocab import content_words as _content
 from ashita.text.vocab import stem as _stem
 from ashita.text.vocab import stemmed_words as _words
 
-OFFLINE_REVISION = 2
+OFFLINE_REVISION = 3
 """Revision of the reasoner's answering code, part of its answers' cache name: bump it whenever
 the default answers change without the knowledge changing (a rule, a default setting), so that a
 cached answer of the earlier code is never served as the new one's."""
@@ -118,7 +118,7 @@ class OfflineConfig:
     relevant to the task (1.0: the task names it)."""
     min_steps: int = 3
     """Fewer fitting steps than this: further retrieved activities, then `decompose`, add more."""
-    decompose_min_relevance: float = 0.4
+    decompose_min_relevance: float = 0.5
     """Least relevance of a scene object to the task for `decompose` to make a step of it."""
     relevance_step: float = 0.6
     """With the scene's objects given, an object the knowledge lists as serving a chosen activity
