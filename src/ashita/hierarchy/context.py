@@ -52,8 +52,9 @@ class ContextConfig:
     pull its items towards the furniture that marks such a room (`rooms.json`)."""
     room_ranks: bool = True
     """A rank word before the room word ("the main bathroom", "the guest bedroom") picks one room
-    of the kind by its size, estimated from the map's furniture (`room_cells`): the pull is then
-    towards that room's anchors only. Off: any room of the kind pulls alike."""
+    of the kind by its size, found from the map's floor segments or else its furniture
+    (`room_cells`): the pull is then towards that room's anchors only. Off: any room of the kind
+    pulls alike."""
     distinct_twins: bool = True
     """Items of one task with the same name (two steps each needing "a plant") take different
     instances while there are enough: a task names an object twice for two objects. With
