@@ -1,6 +1,7 @@
 """Fit the shipped confidence calibration (`src/ashita/hierarchy/calibration.json`) on the DEV suite.
 
-    python benchmarks/calibrate.py [--seed 1] [--houses 3] [--features NAMES|legacy] [--out ...]
+    python benchmarks/calibrate.py [--seed 1] [--houses 3] [--features NAMES|legacy]
+        [--task-features NAMES|legacy] [--out ...]
     python benchmarks/calibrate.py --kind [--seed 1] [--houses 24] [--out ...]
 
 (shipped: `--houses 24` for both; the default stage's `build_suite(quick=True)` houses are the
@@ -12,9 +13,13 @@ in both grounding modes with calibration off, collects each step's target eviden
 step is right (target inside the reference object), fits the item model (logistic on
 `calibration.FEATURES`, or the `--features` named; the file records them), then the task model on
 the calibrated steps (P(all steps right)). Prints dev ECE per setting in-sample and held out by a
-house-level 4-fold cross-validation (both models fitted on the other houses), and the held-out
-log-loss. A file's kind models are kept when the features are the same, else dropped (refit
-`--kind`).
+house-level 4-fold cross-validation (both models fitted on the other houses; the fixed partition
+and the mean over `REPEATS` partitions), the held-out log-loss, and the noise floor of a 12-house
+suite (`noise_floor`: the ECE a perfectly calibrated predictor with the held-out confidences shows
+on 12 houses drawn from these, and this model's own). The task model is a logistic on
+`calibration.TASK_FEATURES` (the summed log step probability, the scene's clarity and their
+product: a slope and level per kind of scene), or the `--task-features` named. A file's kind models are kept when the features are the
+same, else dropped (refit `--kind`).
 
 Kind models (`--kind`): runs the bench's rows `ashita` (context grounding) and `ashita-paper`
 (paper grounding) in task-analysis mode with the calibration in `--out` on the first `--houses`
@@ -22,7 +27,8 @@ houses of the dev suite, collects every grounded item's evidence features and wh
 object of its kind (`report.items_on_their_kind`, the bench report's items criterion), fits the
 kind model (logistic on the file's features) and writes it into `--out` beside the item and task
 models, which it leaves as they are. Prints dev ECE of the item confidence and of the kind
-probability (in-sample, and held out by a house-level 4-fold cross-validation).
+probability (in-sample, and held out by a house-level 4-fold cross-validation, as above) and the
+noise floor of the held-out kind probabilities (floored at the item confidence, as reported).
 """
 
 from __future__ import annotations
@@ -42,12 +48,16 @@ from ashita.hierarchy.absence import AbsenceConfig
 from ashita.hierarchy.calibration import (
     FEATURES,
     LEGACY_FEATURES,
+    LEGACY_TASK_FEATURES,
+    TASK_FEATURES,
     Calibration,
     ModePair,
     expected_calibration_error,
     fit_logistic,
+    house_bootstrap_ece,
     load_calibration,
     save_calibration,
+    task_vector,
 )
 from ashita.hierarchy.scene_update import GroundingStrategy, SceneUpdateConfig
 from ashita.hierarchy.wordbank import WordBank
@@ -93,11 +103,15 @@ def collect(cases, strategy: str, encoder, llm, wordbank):
 
 
 def _task_rows(rows, p):
-    """Per task (sorted keys): the summed log step probability, whether all steps are right, its
-    setting and house; `p` the grounded steps' probabilities in row order."""
+    """Per task (sorted keys): its full `TASK_FEATURES` vector (`task_vector`: the summed log step
+    probability, an untargeted step counting as 0, the scene's clarity, their product), whether all
+    steps are right, its house and setting; `p` the grounded steps' probabilities in row order. The
+    scene's clarity is that of any of its case's grounded steps (the same for all of them; the
+    median over all rows for a case without one)."""
     by_task: dict[str, list[float]] = {}
     task_right: dict[str, bool] = {}
     where: dict[str, tuple[str, str]] = {}
+    clarity: dict[str, float] = {}
     k = 0
     for x_row, y_row, task, house, setting in rows:
         where[task] = (house, setting)
@@ -105,23 +119,92 @@ def _task_rows(rows, p):
             by_task.setdefault(task, []).append(0.0)
             task_right[task] = False
             continue
+        clarity.setdefault(task.split("/")[0], float(x_row[CLARITY]))
         by_task.setdefault(task, []).append(float(p[k]))
         task_right[task] = task_right.get(task, True) and y_row
         k += 1
     tasks = sorted(by_task)
-    log_all = np.array(
-        [[np.sum(np.log(np.clip(by_task[t], 1e-4, 1.0)))] for t in tasks], dtype=float
-    )
+    fallback = float(np.median(list(clarity.values()))) if clarity else 1.0
+    x = np.array(
+        [task_vector(by_task[t], clarity.get(t.split("/")[0], fallback)) for t in tasks],
+        dtype=float,
+    ).reshape(len(tasks), len(TASK_FEATURES))
     t_y = np.array([task_right[t] for t in tasks], dtype=float)
     houses = np.array([where[t][0] for t in tasks])
     settings = np.array([where[t][1] for t in tasks])
-    return log_all, t_y, houses, settings
+    return x, t_y, houses, settings
 
 
-def fit_mode(rows, columns=None, folds: int = 4):
-    """Item model (on `columns` of the features, default all) and task model on all rows; dev ECE
+CLARITY = FEATURES.index("scene_clarity")
+ITEM_L2 = 1.0
+"""L2 penalty of the item and kind models (on standardised features)."""
+TASK_L2 = 1.0
+"""L2 penalty of the task model (on standardised inputs)."""
+REPEATS = 10
+"""House partitions of the repeated cross-validation (the first is the fixed one)."""
+SUITE_HOUSES = 12
+"""Houses of the reported suite: the size the noise floor is estimated for."""
+
+
+def _partitions(names: list[str], folds: int, repeats: int, seed: int = 0) -> list[list[list[str]]]:
+    """House folds: the fixed partition (every `folds`-th house), then `repeats` - 1 random ones."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for r in range(repeats):
+        order = names if r == 0 else [names[i] for i in rng.permutation(len(names))]
+        out.append([order[f::folds] for f in range(folds)])
+    return out
+
+
+def _held_out(rows, x, y, houses, t_houses, t_y, partition, task_cols):
+    """Held-out step and task probabilities of one house partition (item and task models fitted on
+    the other folds' houses; the task model on `task_cols` of `TASK_FEATURES`)."""
+    held, t_held = np.zeros(len(y)), np.zeros(len(t_y))
+    for test_houses in partition:
+        test = np.isin(houses, test_houses)
+        model = fit_logistic(x[~test], y[~test], l2=ITEM_L2)
+        fold_p = np.array([model(v) for v in x])  # the task rows sum every step
+        t_x = _task_rows(rows, fold_p)[0][:, task_cols]
+        t_test = np.isin(t_houses, test_houses)
+        t_model = fit_logistic(t_x[~t_test], t_y[~t_test], l2=TASK_L2)
+        held[test] = fold_p[test]
+        t_held[t_test] = [t_model(v) for v in t_x[t_test]]
+    return held, t_held
+
+
+def noise_floor(
+    p: np.ndarray, y: np.ndarray, houses: np.ndarray, settings: np.ndarray, n_houses: int
+) -> dict[str, dict[str, float]]:
+    """Per setting, over suites of `n_houses` houses drawn from these (`house_bootstrap_ece`):
+    the ECE of a perfectly calibrated predictor with these confidences (mean, 90th percentile,
+    share of suites at <= 0.05) and that of these very predictions against their outcomes."""
+    out = {}
+    for s in sorted(set(settings.tolist())):
+        m = settings == s
+        perfect = house_bootstrap_ece(p[m], None, houses[m], n_houses)
+        model = house_bootstrap_ece(p[m], y[m], houses[m], n_houses)
+        out[s] = {
+            "perfect_mean": float(perfect.mean()),
+            "perfect_p90": float(np.percentile(perfect, 90)),
+            "perfect_share_le_0.05": float(np.mean(perfect <= 0.05)),
+            "model_mean": float(model.mean()),
+            "model_p90": float(np.percentile(model, 90)),
+            "model_share_le_0.05": float(np.mean(model <= 0.05)),
+        }
+    return out
+
+
+def _mean_of(dicts: list[dict[str, float | None]]) -> dict[str, float]:
+    return {k: float(np.mean([d[k] or 0.0 for d in dicts])) for k in dicts[0]}
+
+
+def fit_mode(rows, columns=None, folds: int = 4, repeats: int = REPEATS, task_columns=None):
+    """Item model (on `columns` of the features, default all) and task model (on `task_columns` of
+    `TASK_FEATURES`, default all) on all rows; dev ECE
     in-sample and held out by a house-level `folds`-fold cross-validation (both models fitted on
-    the other houses' rows), per setting and pooled."""
+    the other houses' rows), per setting and pooled: on the fixed partition, and averaged over
+    `repeats` partitions (the fixed one and random ones); the noise floor of a suite of
+    `SUITE_HOUSES` houses from the fixed partition's held-out probabilities."""
     grounded = [r for r in rows if r[0] is not None]
     cols = list(range(len(grounded[0][0]))) if columns is None else list(columns)
     x = np.stack([r[0] for r in grounded])[:, cols]
@@ -129,37 +212,53 @@ def fit_mode(rows, columns=None, folds: int = 4):
     houses = np.array([r[3] for r in grounded])
     settings = np.array([r[4] for r in grounded])
     raw = 1 / (1 + np.exp(-x[:, 0])) if cols[0] == 0 else np.full(len(y), np.nan)
-    item = fit_logistic(x, y, l2=1.0)
+    item = fit_logistic(x, y, l2=ITEM_L2)
     p = np.array([item(v) for v in x])
-    log_all, t_y, t_houses, t_settings = _task_rows(rows, p)
-    task = fit_logistic(log_all, t_y, l2=1.0)
-    t_p = np.array([task(v) for v in log_all])
+    task_cols = list(range(len(TASK_FEATURES))) if task_columns is None else list(task_columns)
+    t_full, t_y, t_houses, t_settings = _task_rows(rows, p)
+    t_x = t_full[:, task_cols]
+    task = fit_logistic(t_x, t_y, l2=TASK_L2)
+    t_p = np.array([task(v) for v in t_x])
     names = sorted(set(houses.tolist()))
     folds = min(folds, len(names))
-    held, t_held = np.zeros(len(y)), np.zeros(len(t_y))
-    for f in range(folds if folds >= 2 else 0):
-        test = np.isin(houses, names[f::folds])
-        model = fit_logistic(x[~test], y[~test], l2=1.0)
-        fold_p = np.array([model(v) for v in x])  # the task rows sum every step
-        t_x = _task_rows(rows, fold_p)[0]
-        t_test = np.isin(t_houses, names[f::folds])
-        t_model = fit_logistic(t_x[~t_test], t_y[~t_test], l2=1.0)
-        held[test] = fold_p[test]
-        t_held[t_test] = [t_model(v) for v in t_x[t_test]]
     info: dict[str, object] = {
         "steps": len(grounded),
         "step_accuracy": float(y.mean()),
         "ece_raw": expected_calibration_error(raw, y) if cols[0] == 0 else None,
         "ece_steps": _ece_by_setting(p, y, settings),
         "tasks": len(t_y),
-        "ece_tasks_product": expected_calibration_error(np.exp(log_all[:, 0]), t_y),
+        "task_features": [TASK_FEATURES[c] for c in task_cols],
+        "task_l2": TASK_L2,
+        "ece_tasks_product": expected_calibration_error(np.exp(t_full[:, 0]), t_y),
         "ece_tasks": _ece_by_setting(t_p, t_y, t_settings),
     }
     if folds >= 2:
+        runs = [
+            _held_out(rows, x, y, houses, t_houses, t_y, part, task_cols)
+            for part in _partitions(names, folds, max(repeats, 1))
+        ]
+        held, t_held = runs[0]
         info[f"ece_steps_{folds}fold_held_out"] = _ece_by_setting(held, y, settings)
         info[f"ece_tasks_{folds}fold_held_out"] = _ece_by_setting(t_held, t_y, t_settings)
         info[f"log_loss_steps_{folds}fold_held_out"] = _log_loss_by_setting(held, y, settings)
-    return ModePair(item=item, task=task), info
+        info[f"log_loss_tasks_{folds}fold_held_out"] = _log_loss_by_setting(t_held, t_y, t_settings)
+        if len(runs) > 1:
+            tag = f"{folds}fold_held_out_mean_of_{len(runs)}"
+            info[f"ece_steps_{tag}"] = _mean_of([_ece_by_setting(h, y, settings) for h, _ in runs])
+            info[f"ece_tasks_{tag}"] = _mean_of(
+                [_ece_by_setting(t, t_y, t_settings) for _, t in runs]
+            )
+            info[f"log_loss_steps_{tag}"] = _mean_of(
+                [_log_loss_by_setting(h, y, settings) for h, _ in runs]
+            )
+            info[f"log_loss_tasks_{tag}"] = _mean_of(
+                [_log_loss_by_setting(t, t_y, t_settings) for _, t in runs]
+            )
+        info[f"ece_noise_floor_{SUITE_HOUSES}_houses"] = {
+            "steps": noise_floor(held, y, houses, settings, SUITE_HOUSES),
+            "tasks": noise_floor(t_held, t_y, t_houses, t_settings, SUITE_HOUSES),
+        }
+    return ModePair(item=item, task=task, task_columns=tuple(task_cols)), info
 
 
 def _log_loss_by_setting(p: np.ndarray, y: np.ndarray, settings: np.ndarray) -> dict[str, float]:
@@ -212,23 +311,21 @@ def _ece_by_setting(p: np.ndarray, y: np.ndarray, settings: np.ndarray) -> dict[
     return out
 
 
-def fit_kind(rows, folds: int = 4):
+def fit_kind(rows, folds: int = 4, repeats: int = REPEATS):
     """The kind model on all rows, and dev ECE: item confidence, kind probability in-sample and
-    held out (house-level `folds`-fold cross-validation: fit on the other houses' rows)."""
+    held out (house-level `folds`-fold cross-validation: fit on the other houses' rows; the fixed
+    partition, and the mean over `repeats` partitions), the held-out log-loss, and the noise floor
+    of a `SUITE_HOUSES`-house suite of the held-out probabilities floored at the item confidence,
+    as the pipeline reports them."""
     x = np.stack([r[0] for r in rows])
     y = np.array([r[1] for r in rows], dtype=float)
     houses = np.array([r[2] for r in rows])
     settings = np.array([r[3] for r in rows])
     before = np.array([r[4] for r in rows], dtype=float)
-    kind = fit_logistic(x, y, l2=1.0)
+    kind = fit_logistic(x, y, l2=ITEM_L2)
     p = np.array([kind(v) for v in x])
     names = sorted(set(houses.tolist()))
     folds = min(folds, len(names))
-    held = np.zeros(len(y))
-    for f in range(folds):
-        test = np.isin(houses, names[f::folds])
-        model = fit_logistic(x[~test], y[~test], l2=1.0)
-        held[test] = [model(v) for v in x[test]]
     info: dict[str, object] = {
         "items": len(rows),
         "kind_accuracy": float(y.mean()),
@@ -238,7 +335,28 @@ def fit_kind(rows, folds: int = 4):
         "ece_kind": _ece_by_setting(p, y, settings),
     }
     if folds >= 2:
+        runs = []
+        for partition in _partitions(names, folds, max(repeats, 1)):
+            held = np.zeros(len(y))
+            for test_houses in partition:
+                test = np.isin(houses, test_houses)
+                model = fit_logistic(x[~test], y[~test], l2=ITEM_L2)
+                held[test] = [model(v) for v in x[test]]
+            runs.append(held)
+        held = runs[0]
         info[f"ece_kind_{folds}fold_held_out"] = _ece_by_setting(held, y, settings)
+        info[f"log_loss_kind_{folds}fold_held_out"] = _log_loss_by_setting(held, y, settings)
+        if len(runs) > 1:
+            tag = f"{folds}fold_held_out_mean_of_{len(runs)}"
+            info[f"ece_kind_{tag}"] = _mean_of([_ece_by_setting(h, y, settings) for h in runs])
+            info[f"log_loss_kind_{tag}"] = _mean_of(
+                [_log_loss_by_setting(h, y, settings) for h in runs]
+            )
+        floored = np.maximum(held, before)
+        info[f"ece_kind_{folds}fold_held_out_floored"] = _ece_by_setting(floored, y, settings)
+        info[f"ece_noise_floor_{SUITE_HOUSES}_houses"] = noise_floor(
+            floored, y, houses, settings, SUITE_HOUSES
+        )
     return kind, info
 
 
@@ -272,7 +390,15 @@ def main_kind(args, argv: list[str] | None) -> int:
         "command": "python benchmarks/calibrate.py " + " ".join(argv or sys.argv[1:]),
         "dev": infos,
     }
-    save_calibration(Calibration(models=models, info=info, features=current.features), args.out)
+    save_calibration(
+        Calibration(
+            models=models,
+            info=info,
+            features=current.features,
+            task_features=current.task_features,
+        ),
+        args.out,
+    )
     print(f"wrote {args.out}")
     return 0
 
@@ -295,12 +421,26 @@ def main(argv: list[str] | None = None) -> int:
         help="comma-separated evidence features the item (and later kind) models read "
         "(default all; 'legacy' for the seven of files before the instance features)",
     )
+    parser.add_argument(
+        "--task-features",
+        default=",".join(TASK_FEATURES),
+        help="comma-separated inputs of the task model (default all: the summed log step "
+        "probability, the scene's clarity and their product; 'legacy' for the summed log alone)",
+    )
     args = parser.parse_args(argv)
     if args.seed == 0:
         parser.error("seed 0 is the reported suite: fit on the dev suite")
     names = list(LEGACY_FEATURES) if args.features == "legacy" else args.features.split(",")
     if not names or len(set(names)) != len(names) or any(n not in FEATURES for n in names):
         parser.error(f"--features: distinct names among {', '.join(FEATURES)}")
+    legacy_task = args.task_features == "legacy"
+    task_names = list(LEGACY_TASK_FEATURES) if legacy_task else args.task_features.split(",")
+    if (
+        not task_names
+        or len(set(task_names)) != len(task_names)
+        or any(n not in TASK_FEATURES for n in task_names)
+    ):
+        parser.error(f"--task-features: distinct names among {', '.join(TASK_FEATURES)}")
     if args.kind:
         return main_kind(args, argv)
     encoder = make_encoder()
@@ -319,7 +459,11 @@ def main(argv: list[str] | None = None) -> int:
     models, infos = {}, {}
     for strategy in args.modes.split(","):
         rows = collect(cases, strategy, encoder, llm, wordbank)
-        models[strategy], infos[strategy] = fit_mode(rows, [FEATURES.index(n) for n in names])
+        models[strategy], infos[strategy] = fit_mode(
+            rows,
+            [FEATURES.index(n) for n in names],
+            task_columns=[TASK_FEATURES.index(n) for n in task_names],
+        )
         old = previous.model(strategy)
         if old is not None and old.kind is not None and previous.features == tuple(names):
             models[strategy] = replace(models[strategy], kind=old.kind)
@@ -334,7 +478,12 @@ def main(argv: list[str] | None = None) -> int:
     }
     if any(m.kind is not None for m in models.values()) and "kind" in previous.info:
         info["kind"] = previous.info["kind"]
-    save_calibration(Calibration(models=models, info=info, features=tuple(names)), args.out)
+    save_calibration(
+        Calibration(
+            models=models, info=info, features=tuple(names), task_features=tuple(task_names)
+        ),
+        args.out,
+    )
     print(f"wrote {args.out}")
     return 0
 

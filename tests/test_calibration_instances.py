@@ -203,3 +203,21 @@ def test_pipeline_evidence_counts_the_kinds_instances(twin_house):
             if item.grounding is not None and item.id in evidence:
                 p = model.item_probability(evidence[item.id].features())
                 assert item.grounding.confidence == pytest.approx(p)
+
+
+def test_pipeline_task_confidence_is_the_task_model(twin_house):
+    _, result = twin_house
+    from ashita.hierarchy.calibration import load_calibration
+
+    evidence = result.assessment.evidence
+    (clarity,) = {ev.clarity for ev in evidence.values()}  # a scene-level quantity
+    model = load_calibration().model("context")
+    checked = 0
+    for task in result.hierarchy.without_null_task().tasks:
+        if task.grounding is None:
+            continue
+        steps = [0.0 if s.target is None else s.target.confidence for s in task.subtasks]
+        expected = model.task_probability(steps, clarity)
+        assert task.grounding.confidence == pytest.approx(expected)
+        checked += 1
+    assert checked > 0

@@ -543,7 +543,9 @@ def assess_groundings(
             groundings[item_id] = replace(
                 groundings[item_id], confidence=float(p), kind_confidence=kind
             )
-    groundings = _parents(hierarchy, groundings, scene.groundings, model)
+    # The scene's clarity (the same in every item's evidence), an input of the task model.
+    clarity = next(iter(evidence.values())).clarity if evidence else None
+    groundings = _parents(hierarchy, groundings, scene.groundings, model, clarity)
     names = {item.id: item.name for _, _, item in hierarchy.items()}
     graph = _graph(scene.graph, groundings, moved, names)
     return Assessment(
@@ -560,9 +562,11 @@ def _parents(
     groundings: dict[str, Grounding],
     before: dict[str, Grounding],
     model,
+    clarity: float | None = None,
 ) -> dict[str, Grounding]:
     """Subtask and task groundings after the decision: dropped when nothing under them is left;
-    confidences: a subtask's is its target's, a task's the probability that all its steps are right."""
+    confidences: a subtask's is its target's, a task's the probability that all its steps are right
+    (the task model, from the steps' probabilities and the scene's `clarity`)."""
     out = dict(groundings)
     for task in hierarchy.tasks:
         step_probs = []
@@ -585,7 +589,7 @@ def _parents(
                 del out[task.id]
             elif model is not None:
                 out[task.id] = replace(
-                    out[task.id], confidence=float(model.task_probability(step_probs))
+                    out[task.id], confidence=float(model.task_probability(step_probs, clarity))
                 )
     return out
 

@@ -1,12 +1,14 @@
 """Calibrated confidence: logistic models from grounding evidence to the probability of being right.
 
 An item's model maps the evidence features of `ashita.hierarchy.absence.Evidence` to
-P(the item's grounding lies on the right object); a task's maps the log-probabilities of its steps to
-P(all its steps are right); the optional kind model maps the same features to P(the item's grounding
+P(the item's grounding lies on the right object); a task's maps the summed log-probability of its
+steps, with the scene's clarity in files that name it (`TASK_FEATURES`), to P(all its steps are
+right); the optional kind model maps the same features to P(the item's grounding
 lies on an object of the item's kind), whichever instance (`Grounding.kind_confidence`). The shipped
 parameters (`calibration.json`, one set of models per grounding mode) are fitted on the benchmark's
 dev suite by `benchmarks/calibrate.py`; `fit_logistic`,
-`expected_calibration_error` and `reliability` are the pure pieces it and the bench report use.
+`expected_calibration_error`, `reliability` and `house_bootstrap_ece` (the ECE's spread and noise
+floor over suites of a given number of houses) are the pure pieces it and the bench report use.
 """
 
 from __future__ import annotations
@@ -42,6 +44,12 @@ FEATURES = (
 ones its item and kind models read (`Calibration.features`, any distinct subset in any order)."""
 LEGACY_FEATURES = FEATURES[:7]
 """The features of files written before the instance features (still valid files)."""
+TASK_FEATURES = ("log_product", "scene_clarity", "log_product_x_clarity")
+"""Every input the task model can read: the summed log-probability of the task's steps, the scene's
+clarity (`Evidence.clarity`, the same for all its items) and their product. A file names the ones
+its task models read (`Calibration.task_features`)."""
+LEGACY_TASK_FEATURES = TASK_FEATURES[:1]
+"""The task features of files without a `"task_features"` list (the summed log alone)."""
 
 
 def _sigmoid(z: np.ndarray | float) -> np.ndarray | float:
@@ -74,6 +82,9 @@ class ModePair:
     columns: tuple[int, ...] | None = None
     """Positions in `Evidence.features()` (the full `FEATURES` vector) of the item and kind models'
     inputs, in weight order (None: all of `FEATURES`)."""
+    task_columns: tuple[int, ...] = (0,)
+    """Positions in the full `TASK_FEATURES` vector (`task_vector`) of the task model's inputs, in
+    weight order (default: the summed log alone)."""
 
     def inputs(self, features: np.ndarray) -> np.ndarray:
         """The models' inputs from a full `FEATURES` vector."""
@@ -94,12 +105,24 @@ class ModePair:
             out["kind"] = self.kind.to_json()
         return out
 
-    def task_probability(self, step_probabilities: Sequence[float]) -> float:
-        """P(all steps right) from the steps' probabilities (1 feature: their summed log)."""
+    def task_probability(
+        self, step_probabilities: Sequence[float], clarity: float | None = None
+    ) -> float:
+        """P(all steps right) from the steps' probabilities and the scene's clarity (needed only by
+        a task model that reads it)."""
         if not step_probabilities:
             return 0.0
-        log_all = float(np.sum(np.log(np.clip(step_probabilities, 1e-4, 1.0))))
-        return self.task(np.array([log_all]))
+        if clarity is None and any(c != 0 for c in self.task_columns):
+            raise ValueError("this task model reads the scene's clarity: pass it")
+        full = task_vector(step_probabilities, 1.0 if clarity is None else clarity)
+        return self.task(full[list(self.task_columns)])
+
+
+def task_vector(step_probabilities: Sequence[float], clarity: float) -> np.ndarray:
+    """The full `TASK_FEATURES` vector of a task: the summed log of its steps' probabilities
+    (each floored at 1e-4; an ungrounded step counts as 0), the scene's clarity, their product."""
+    log_all = float(np.sum(np.log(np.clip(np.asarray(step_probabilities, float), 1e-4, 1.0))))
+    return np.array([log_all, float(clarity), log_all * float(clarity)])
 
 
 @dataclass(frozen=True)
@@ -110,12 +133,18 @@ class Calibration:
     info: dict[str, Any] = field(default_factory=dict)
     features: tuple[str, ...] = FEATURES
     """The names of the item and kind models' inputs, in weight order (a subset of `FEATURES`)."""
+    task_features: tuple[str, ...] = LEGACY_TASK_FEATURES
+    """The names of the task models' inputs, in weight order (a subset of `TASK_FEATURES`)."""
 
     def __post_init__(self) -> None:
         # Every mode's models read the file's features.
         columns = tuple(FEATURES.index(n) for n in self.features)
         columns_or_all = None if columns == tuple(range(len(FEATURES))) else columns
-        models = {k: replace(m, columns=columns_or_all) for k, m in self.models.items()}
+        task_columns = tuple(TASK_FEATURES.index(n) for n in self.task_features)
+        models = {
+            k: replace(m, columns=columns_or_all, task_columns=task_columns)
+            for k, m in self.models.items()
+        }
         object.__setattr__(self, "models", models)
 
     def model(self, strategy: str) -> ModePair | None:
@@ -125,6 +154,7 @@ class Calibration:
         return {
             "format": CALIBRATION_FORMAT,
             "features": list(self.features),
+            "task_features": list(self.task_features),
             "models": {k: m.to_json() for k, m in sorted(self.models.items())},
             "info": self.info,
         }
@@ -144,12 +174,22 @@ class Calibration:
             path,
             f"features must be a non-empty list of distinct names among {list(FEATURES)}",
         )
+        task_names = obj.get("task_features", list(LEGACY_TASK_FEATURES))
+        require(
+            isinstance(task_names, list)
+            and len(task_names) > 0
+            and all(isinstance(n, str) and n in TASK_FEATURES for n in task_names)
+            and len(set(task_names)) == len(task_names),
+            path,
+            f"task_features must be a non-empty list of distinct names among {list(TASK_FEATURES)}",
+        )
         models = {}
         require(isinstance(obj.get("models"), dict), path, "'models' must be an object")
         for name, pair in obj["models"].items():
             require(isinstance(pair, dict), path, f"models.{name} must be an object")
             parts: dict[str, Logistic] = {}
-            for part, size in (("item", len(names)), ("task", 1), ("kind", len(names))):
+            sizes = (("item", len(names)), ("task", len(task_names)), ("kind", len(names)))
+            for part, size in sizes:
                 m = pair.get(part)
                 if part == "kind" and m is None:
                     continue  # optional (files before the kind model)
@@ -172,7 +212,10 @@ class Calibration:
             )
         info = obj.get("info", {})
         return cls(
-            models=models, info=info if isinstance(info, dict) else {}, features=tuple(names)
+            models=models,
+            info=info if isinstance(info, dict) else {},
+            features=tuple(names),
+            task_features=tuple(task_names),
         )
 
 
@@ -254,6 +297,39 @@ def expected_calibration_error(
     if total == 0:
         return None
     return float(sum(r["count"] * abs(r["accuracy"] - r["confidence"]) for r in rows) / total)
+
+
+def house_bootstrap_ece(
+    confidence: Sequence[float],
+    correct: Sequence[bool] | None,
+    houses: Sequence[str],
+    n_houses: int,
+    draws: int = 2000,
+    seed: int = 0,
+    bins: int = 10,
+) -> np.ndarray:
+    """ECE of `draws` suites of `n_houses` houses drawn with replacement from `houses` (each
+    confidence's house), every house with all its confidences.
+
+    `correct` None: the outcomes are drawn from the confidences themselves (Bernoulli), i.e. the ECE
+    a perfectly calibrated predictor with this confidence histogram and suite size would show (the
+    noise floor of the binned ECE). Otherwise the given outcomes: the spread of this predictor's ECE
+    over suites of that size."""
+    conf = np.clip(np.asarray(confidence, dtype=np.float64), 0.0, 1.0)
+    hit = None if correct is None else np.asarray(correct, dtype=np.float64)
+    where = np.asarray(houses)
+    names = sorted(set(where.tolist()))
+    if not names or n_houses < 1:
+        return np.zeros(0)
+    rows = [np.flatnonzero(where == h) for h in names]
+    rng = np.random.default_rng(seed)
+    out = np.empty(draws)
+    for d in range(draws):
+        pick = np.concatenate([rows[i] for i in rng.integers(0, len(names), n_houses)])
+        c = conf[pick]
+        y = rng.random(len(c)) < c if hit is None else hit[pick]
+        out[d] = expected_calibration_error(c, y, bins) or 0.0
+    return out
 
 
 def save_calibration(calibration: Calibration, path: str | os.PathLike) -> None:

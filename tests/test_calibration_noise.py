@@ -1,0 +1,112 @@
+"""The ECE's noise floor over suites of whole houses (`house_bootstrap_ece`), and the fit of
+`benchmarks/calibrate.py` (item and task models, repeated house-level cross-validation, noise
+floor) on synthetic rows whose probabilities are known."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ashita.hierarchy.calibration import FEATURES, expected_calibration_error, house_bootstrap_ece
+
+_SPEC = importlib.util.spec_from_file_location(
+    "calibrate", Path(__file__).parents[1] / "benchmarks" / "calibrate.py"
+)
+calibrate = importlib.util.module_from_spec(_SPEC)
+_SPEC.loader.exec_module(calibrate)
+
+
+def test_bootstrap_draws_whole_houses():
+    # House a: confident and right, house b: confident and wrong. A one-house suite is one or the
+    # other, never a mix (ECE exactly 0.1 or 0.9); two-house suites also give 0.4.
+    conf = [0.9] * 10 + [0.9] * 10
+    right = [True] * 10 + [False] * 10
+    houses = ["a"] * 10 + ["b"] * 10
+    one = house_bootstrap_ece(conf, right, houses, n_houses=1, draws=200)
+    assert set(np.round(one, 6).tolist()) == {0.1, 0.9}
+    two = house_bootstrap_ece(conf, right, houses, n_houses=2, draws=200)
+    assert set(np.round(two, 6).tolist()) == {0.1, 0.4, 0.9}
+    again = house_bootstrap_ece(conf, right, houses, n_houses=2, draws=200)
+    assert np.array_equal(two, again)  # seeded
+
+
+def test_noise_floor_of_a_calibrated_predictor_shrinks_with_the_suite():
+    rng = np.random.default_rng(3)
+    conf = rng.uniform(0.2, 0.9, 40 * 30)
+    houses = np.repeat([f"h{i}" for i in range(40)], 30)
+    small = house_bootstrap_ece(conf, None, houses, n_houses=4, draws=300)
+    large = house_bootstrap_ece(conf, None, houses, n_houses=40, draws=300)
+    # Binned ECE of a perfectly calibrated predictor is biased upwards, more so on fewer rows.
+    assert 0.0 < large.mean() < small.mean()
+    assert small.mean() > 0.05 > large.mean()
+    # A miscalibrated predictor's own ECE stays far above that floor.
+    wrong = rng.random(len(conf)) < conf - 0.2
+    own = house_bootstrap_ece(conf, wrong, houses, n_houses=40, draws=100)
+    assert own.mean() > 0.15 > large.mean() + 0.1
+
+
+def _rows(houses: int = 24, tasks: int = 12, steps: int = 3, seed: int = 0):
+    """Rows of `calibrate.collect`'s shape: steps whose logit_raw is their true log-odds, the
+    other features noise, independent steps (a task is right when all its steps are)."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    for h in range(houses):
+        for setting, clarity in (("gt", 1.0), ("realistic", 0.84)):
+            for t in range(tasks):
+                for _ in range(steps):
+                    x = rng.normal(0.0, 0.3, len(FEATURES))
+                    x[0] = rng.normal(0.5 if setting == "gt" else -0.5, 1.5)
+                    x[FEATURES.index("scene_clarity")] = clarity
+                    right = bool(rng.random() < 1 / (1 + np.exp(-x[0])))
+                    rows.append((x, right, f"house{h}-{setting}/t{t}", f"house{h}", setting))
+    return rows
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    return calibrate.fit_mode(_rows(), repeats=3)
+
+
+def test_fit_mode_recovers_independent_steps(fitted):
+    pair, info = fitted
+    # The item model finds the log-odds feature; the task model, on the summed log step
+    # probability, follows the product of the steps' true probabilities.
+    assert pair.item.weights[0] == pytest.approx(1.0, abs=0.15)
+    rows = _rows(houses=4, seed=1)
+    truth: dict[str, list[float]] = {}
+    steps: dict[str, list[float]] = {}
+    for x, _, task, _, _ in rows:
+        truth.setdefault(task, []).append(1 / (1 + np.exp(-x[0])))
+        steps.setdefault(task, []).append(pair.item_probability(x))
+    clarity = {t: 1.0 if "-gt/" in t else 0.84 for t in truth}
+    gap = [abs(pair.task_probability(steps[t], clarity[t]) - np.prod(truth[t])) for t in truth]
+    assert np.mean(gap) < 0.03  # a heavily shrunk slope (L2 100) is 0.051 off
+    assert info["task_l2"] == calibrate.TASK_L2
+    held = info["ece_tasks_4fold_held_out_mean_of_3"]
+    assert held["gt"] < 0.05 and held["realistic"] < 0.05
+    assert info["log_loss_tasks_4fold_held_out"]["pooled"] < 0.6
+
+
+def test_fit_mode_reports_the_noise_floor(fitted):
+    _, info = fitted
+    floor = info["ece_noise_floor_12_houses"]
+    for level in ("steps", "tasks"):
+        for setting in ("gt", "realistic"):
+            f = floor[level][setting]
+            assert 0.0 < f["perfect_mean"] < f["perfect_p90"] < 0.2
+            assert 0.0 <= f["perfect_share_le_0.05"] <= 1.0
+    # On calibrated synthetic rows the model's own 12-house ECE is about the floor.
+    steps = floor["steps"]["gt"]
+    assert steps["perfect_mean"] - 0.01 < steps["model_mean"] < steps["perfect_mean"] + 0.03
+    assert set(info["ece_steps_4fold_held_out_mean_of_3"]) == {"gt", "realistic", "pooled"}
+
+
+def test_expected_calibration_error_is_the_bootstrap_unit():
+    # One house drawn once is that house's own ECE.
+    conf = [0.2, 0.4, 0.6, 0.8]
+    right = [False, True, True, True]
+    out = house_bootstrap_ece(conf, right, ["a"] * 4, n_houses=1, draws=3)
+    assert np.allclose(out, expected_calibration_error(conf, right))
