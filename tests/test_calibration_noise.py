@@ -110,3 +110,30 @@ def test_expected_calibration_error_is_the_bootstrap_unit():
     right = [False, True, True, True]
     out = house_bootstrap_ece(conf, right, ["a"] * 4, n_houses=1, draws=3)
     assert np.allclose(out, expected_calibration_error(conf, right))
+
+
+def test_ece_if_calibrated_draws_outcomes_from_the_confidences():
+    from ashita.hierarchy.calibration import ece_if_calibrated
+
+    rng = np.random.default_rng(1)
+    conf = rng.uniform(0.3, 0.9, 330)
+    floor = ece_if_calibrated(conf, draws=200, seed=4)
+    # The same draws scored one by one with the report's own ECE.
+    hits = np.random.default_rng(4).random((200, conf.size)) < conf
+    assert np.allclose(floor, [expected_calibration_error(conf, h) for h in hits])
+    # Certain confidences leave nothing to chance; more rows, a lower floor.
+    assert np.all(ece_if_calibrated([0.0, 1.0, 1.0], draws=20) == 0.0)
+    big = ece_if_calibrated(rng.uniform(0.3, 0.9, 3300), draws=200)
+    assert big.mean() < floor.mean() / 2
+    assert ece_if_calibrated([]).size == 0
+
+
+def test_the_bench_report_prints_the_floor_beside_the_ece():
+    from ashita.eval.report import calibration_summary
+
+    rng = np.random.default_rng(2)
+    conf = rng.uniform(0.3, 0.9, 300)
+    records = {"steps": [(float(c), bool(rng.random() < c)) for c in conf], "tasks": []}
+    s = calibration_summary(records)
+    assert 0.02 < s["steps"]["ece_if_calibrated"] < s["steps"]["ece_if_calibrated_p90"] < 0.1
+    assert s["tasks"]["ece_if_calibrated"] is None and s["tasks"]["ece"] is None

@@ -558,19 +558,29 @@ def confidence_records(
 
 
 def calibration_summary(records: dict[str, list[tuple[float, bool]]] | None) -> dict[str, Any]:
-    """Per level: count, accuracy, mean confidence, ECE (10 bins) and the reliability bins."""
-    from ashita.hierarchy.calibration import expected_calibration_error, reliability
+    """Per level: count, accuracy, mean confidence, ECE (10 bins), the reliability bins, and the ECE a
+    perfectly calibrated predictor with the same confidences would show (`ece_if_calibrated`: mean
+    and 90th percentile over outcomes drawn from the confidences; the ECE's noise floor at this
+    count)."""
+    from ashita.hierarchy.calibration import (
+        ece_if_calibrated,
+        expected_calibration_error,
+        reliability,
+    )
 
     out: dict[str, Any] = {}
     for level in CALIBRATION_LEVELS:
         pairs = (records or {}).get(level, [])
         conf = [c for c, _ in pairs]
         hit = [h for _, h in pairs]
+        floor = ece_if_calibrated(conf)
         out[level] = {
             "count": len(pairs),
             "accuracy": float(np.mean(hit)) if pairs else None,
             "confidence": float(np.mean(conf)) if pairs else None,
             "ece": expected_calibration_error(conf, hit),
+            "ece_if_calibrated": float(floor.mean()) if pairs else None,
+            "ece_if_calibrated_p90": float(np.percentile(floor, 90)) if pairs else None,
             "bins": reliability(conf, hit),
         }
     return out
@@ -591,11 +601,20 @@ def calibration_markdown(report: BenchReport) -> list[str]:
                 _pct(s["accuracy"]),
                 _pct(s["confidence"]),
                 "–" if s["ece"] is None else f"{s['ece']:.3f}",
+                "–"
+                if s["ece_if_calibrated"] is None
+                else f"{s['ece_if_calibrated']:.3f} ({s['ece_if_calibrated_p90']:.3f})",
             ]
         lines.append([r.setting, r.method, *cells])
     header = ["setting", "method"]
     for level in CALIBRATION_LEVELS:
-        header += [f"{level} n", f"{level} acc", f"{level} conf", f"{level} ECE"]
+        header += [
+            f"{level} n",
+            f"{level} acc",
+            f"{level} conf",
+            f"{level} ECE",
+            f"{level} ECE if calibrated",
+        ]
     return [
         "\n## Confidence calibration (ECE, 10 bins; reliability diagram: reliability.png)\n",
         _table(header, lines),
@@ -603,7 +622,9 @@ def calibration_markdown(report: BenchReport) -> list[str]:
         "task; confidence = P(right object) / P(all steps right)); items: task analysis (right = "
         "on an object of the item's kind; confidence = the grounding's kind_confidence, P(an "
         "object of the item's kind), where the calibration has a kind model, else its confidence, "
-        "P(the right object)).",
+        "P(the right object)). ECE if calibrated: the mean (90th percentile) ECE of a perfectly "
+        "calibrated predictor with the same confidences (outcomes drawn from them, 500 draws): the "
+        "noise floor of the binned ECE at this count.",
     ]
 
 

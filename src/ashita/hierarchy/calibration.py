@@ -332,6 +332,26 @@ def house_bootstrap_ece(
     return out
 
 
+def ece_if_calibrated(
+    confidence: Sequence[float], draws: int = 500, seed: int = 0, bins: int = 10
+) -> np.ndarray:
+    """ECE of `draws` outcome sets drawn from these very confidences (each right with probability
+    its confidence): what a perfectly calibrated predictor with exactly these confidences shows,
+    the binned ECE's noise floor at this sample size (empty for no confidences). The bins are
+    `expected_calibration_error`'s."""
+    conf = np.clip(np.asarray(confidence, dtype=np.float64), 0.0, 1.0)
+    if conf.size == 0:
+        return np.zeros(0)
+    rng = np.random.default_rng(seed)
+    hits = rng.random((draws, conf.size)) < conf  # (draws, n)
+    which = np.minimum((conf * bins).astype(int), bins - 1)
+    total = np.zeros(draws)
+    for b in np.unique(which):
+        mask = which == b
+        total += mask.sum() * np.abs(hits[:, mask].mean(axis=1) - conf[mask].mean())
+    return total / conf.size
+
+
 def save_calibration(calibration: Calibration, path: str | os.PathLike) -> None:
     from ashita.data.io import atomic_write_json
 
