@@ -22,8 +22,8 @@ from ashita.eval.cases import SuiteConfig, build_suite
 from ashita.hierarchy.context import load_rooms, ranked_room, room_cells
 from ashita.hierarchy.wordbank import WordBank
 
-KINDS = {"bathroom": "bathroom", "bedroom": "bedroom"}
-"""Benchmark room kind -> a word of its `rooms.json` entry."""
+KINDS = ("bathroom", "bedroom")
+"""Benchmark room kinds that repeat in a house; each is also a word of its `rooms.json` entry."""
 
 
 def main() -> None:
@@ -34,10 +34,7 @@ def main() -> None:
     cases = build_suite(seed=args.seed, config=replace(SuiteConfig(), full_houses=args.houses))
     bank = WordBank.build(make_encoder(DEFAULT_ENCODER))
     rooms = load_rooms()
-    index = {
-        kind: next(k for k, r in enumerate(rooms) if word in r.words)
-        for kind, word in KINDS.items()
-    }
+    index = {kind: next(k for k, r in enumerate(rooms) if kind in r.words) for kind in KINDS}
     right: collections.Counter = collections.Counter()
     made: collections.Counter = collections.Counter()
     none: collections.Counter = collections.Counter()

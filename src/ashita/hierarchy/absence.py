@@ -372,11 +372,13 @@ def _with_instances(
 ) -> dict[str, Evidence]:
     """The evidence (and its alternatives) with `instances` and `instance_posterior` set."""
     from ashita.hierarchy.context import (
+        RoomCell,
         RoomMention,
         load_rooms,
         room_anchor_rows,
         room_cells,
         room_mention,
+        step_mention,
     )
 
     k = min(config.nearest_names, bank.shape[1])
@@ -407,7 +409,7 @@ def _with_instances(
         return None if g is None else np.asarray(g.center, dtype=np.float64)
 
     anchor_cache: dict[RoomMention, np.ndarray] = {}
-    cells: list | None = None
+    cells: list[RoomCell] | None = None
     context: dict[str, tuple[np.ndarray | None, np.ndarray | None]] = {}
     for task in hierarchy.without_null_task().tasks:
         targets = {}
@@ -423,7 +425,7 @@ def _with_instances(
         task_room = room_mention(task.description, rooms)
         for sub in task.subtasks:
             others = [c for sid, c in targets.items() if sid != sub.id and c is not None]
-            room = room_mention(sub.description, rooms)
+            room = step_mention(sub.description, task_room, rooms)
             room = task_room if room is None else room
             anchors = None
             if room is not None:

@@ -127,15 +127,6 @@ def load_rooms() -> tuple[RoomKind, ...]:
     )
 
 
-#: Words that pick one room of several of a kind, as its rank by size (0 the largest, -1 the
-#: smallest): "the main bathroom" is the largest bathroom, "the guest bedroom" the smallest bedroom.
-RANK_WORDS: dict[str, int] = {
-    "main": 0, "master": 0, "largest": 0, "biggest": 0, "big": 0, "large": 0, "larger": 0,
-    "bigger": 0, "principal": 0, "second": 1, "third": 2, "fourth": 3, "guest": -1, "spare": -1,
-    "smallest": -1, "small": -1, "smaller": -1, "little": -1,
-}  # fmt: skip
-
-
 @dataclass(frozen=True)
 class RoomMention:
     """The room a text names: its kind (index into the room vocabulary) and, when the text picks
@@ -146,24 +137,48 @@ class RoomMention:
 
 
 def room_mention(text: str, rooms: tuple[RoomKind, ...]) -> RoomMention | None:
-    """The room kind a text names (the longest matching room word wins) and its rank word: the
-    word just before the room word ("the main bedroom"), or one inside it ("guest room")."""
+    """The room kind a text names (the longest matching room word wins) and its rank word
+    (`RANK_WORDS`): one inside the room word ("guest room"), else the word just before an
+    occurrence of it ("the main bedroom", "the guest's bathroom"). A size word ("small") counts
+    only when the room word ends the phrase: "the small bathroom mirror" is a small mirror."""
     import re
 
-    words = re.sub(r"[^a-z]+", " ", text.lower()).split()
-    lowered = " " + " ".join(words) + " "
-    best, best_word = None, ""
+    from ashita.text.vocab import RANK_WORDS, SIZE_WORDS, STOP_WORDS
+
+    words = [w for w in re.sub(r"[^a-z]+", " ", text.lower()).split() if w != "s"]  # possessives
+    best: int | None = None
+    best_word: tuple[str, ...] = ()
     for k, room in enumerate(rooms):
         for word in room.words:
-            if f" {word} " in lowered and len(word) > len(best_word):
-                best, best_word = k, word
+            parts = tuple(word.split())
+            spans = any(tuple(words[i : i + len(parts)]) == parts for i in range(len(words)))
+            if spans and len(word) > len(" ".join(best_word)):
+                best, best_word = k, parts
     if best is None:
         return None
-    rank = next((RANK_WORDS[w] for w in best_word.split() if w in RANK_WORDS), None)
-    if rank is None:
-        before = lowered[: lowered.index(f" {best_word} ")].split()
-        rank = RANK_WORDS.get(before[-1]) if before else None
-    return RoomMention(best, rank)
+    inside = [RANK_WORDS[w] for w in best_word if w in RANK_WORDS]
+    if inside:
+        return RoomMention(best, inside[0])
+    n = len(best_word)
+    for i in range(1, len(words) - n + 1):
+        if tuple(words[i : i + n]) != best_word or words[i - 1] not in RANK_WORDS:
+            continue
+        after = words[i + n] if i + n < len(words) else None
+        if words[i - 1] in SIZE_WORDS and after is not None and after not in STOP_WORDS:
+            continue
+        return RoomMention(best, RANK_WORDS[words[i - 1]])
+    return RoomMention(best)
+
+
+def step_mention(
+    text: str, task: RoomMention | None, rooms: tuple[RoomKind, ...]
+) -> RoomMention | None:
+    """The room a step's text names; a room of its task's kind without a rank word is the task's
+    ("hang a towel in the bathroom" in "tidy the main bathroom": the main bathroom)."""
+    found = room_mention(text, rooms)
+    if found is not None and task is not None and found.kind == task.kind and found.rank is None:
+        return task
+    return found
 
 
 def mentioned_room(text: str, rooms: tuple[RoomKind, ...]) -> int | None:
@@ -176,72 +191,115 @@ def mentioned_room(text: str, rooms: tuple[RoomKind, ...]) -> int | None:
 ROOM_REACH = 6.0
 
 
+@dataclass(frozen=True)
+class RoomCell:
+    """A room the map shows: its kind (index into the room vocabulary), the rows of the
+    primitives in it, its plan area (square metres) and whether that is a floor segment's."""
+
+    kind: int
+    rows: np.ndarray
+    area: float
+    floor: bool
+
+
+def _seed_instances(prims: PrimitiveSet, rows: np.ndarray, gap: float = 0.05) -> list[np.ndarray]:
+    """Plan positions of the groups of primitives among `rows` whose boxes come within `gap`
+    metres of each other (touching parts of one object), ordered by position."""
+    if rows.size == 0:
+        return []
+    lo, hi = prims.mins[rows] - gap / 2, prims.maxs[rows] + gap / 2
+    _, component = connected_components(touching_pairs(lo, hi), directed=False)
+    found = [
+        prims.centers[rows[component == c], :2].mean(axis=0) for c in range(component.max() + 1)
+    ]
+    return sorted(found, key=lambda p: (float(p[0]), float(p[1])))
+
+
+def _on_floors(centres: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Per plan point (M, 2), the index of the smallest plan box [lo, hi] (F, 2) holding it, -1
+    for none; candidates by a binary search on the sorted x (no (M, F) matrix)."""
+    out = np.full(centres.shape[0], -1, dtype=np.int64)
+    if lo.shape[0] == 0 or centres.shape[0] == 0:
+        return out
+    best = np.full(centres.shape[0], np.inf)
+    order = np.argsort(centres[:, 0], kind="stable")
+    xs = centres[order, 0]
+    area = np.prod(hi - lo, axis=1)
+    for f in np.argsort(area, kind="stable").tolist():
+        start, stop = np.searchsorted(xs, lo[f, 0], "left"), np.searchsorted(xs, hi[f, 0], "right")
+        cand = order[start:stop]
+        inside = cand[(lo[f, 1] <= centres[cand, 1]) & (centres[cand, 1] <= hi[f, 1])]
+        take = inside[area[f] < best[inside]]
+        out[take], best[take] = f, area[f]
+    return out
+
+
 def room_cells(
     prims: PrimitiveSet, word_labels: list[str], rooms: tuple[RoomKind, ...]
-) -> list[tuple[int, np.ndarray, float]]:
-    """The rooms a map shows: (kind, member rows, plan area) each, ordered by kind, then position.
+) -> list[RoomCell]:
+    """The rooms a map shows, by kind (floor segments first, then by position).
 
     Where the map has floor segments (primitives the word bank names "floor"), each floor is a
     room: its members are the primitives over it (over the smallest floor, where floors overlap),
     its kind the room kind most of whose anchors and seeds are among them, its area the floor's.
-    Elsewhere, rooms are estimated from the furniture: every instance of a room kind's seed (a
-    connected group of touching primitives named so) on no floor starts a room, and every other
-    primitive on no floor, building structure aside, joins the nearest seed within `ROOM_REACH`
-    in plan (a Voronoi partition by the seeds); the area is the plan bounding box of its members.
+    A floor under two or more instances of one kind's seed is not one room (a floor that spans
+    the house): its primitives count as on no floor. Elsewhere, rooms are estimated from the
+    furniture: every instance of a room kind's seed (a connected group of touching primitives
+    named so) on no floor starts a room, unless that kind already has floor segments, and every
+    other primitive on no floor, building structure aside, joins the nearest seed within
+    `ROOM_REACH` in plan (a Voronoi partition by the seeds); the area is the plan bounding box of
+    its members. Floor and furniture areas are not compared within a kind.
     """
     from ashita.text.vocab import is_structure
 
     plan_lo, plan_hi = prims.mins[:, :2], prims.maxs[:, :2]
     floors = np.flatnonzero([label == "floor" for label in word_labels])
-    floor_area = np.prod(plan_hi[floors] - plan_lo[floors], axis=1)
     free = np.flatnonzero([not is_structure(label) for label in word_labels])
-    on_floor = np.full(free.size, -1, dtype=np.int64)  # position in `floors`, -1: on no floor
-    best = np.full(free.size, np.inf)
-    at = prims.centers[free, :2]
-    for f in np.argsort(floor_area, kind="stable").tolist():  # a floor at a time: O(N) memory
-        over = np.all(plan_lo[floors[f]] <= at, axis=1) & np.all(at <= plan_hi[floors[f]], axis=1)
-        take = over & (floor_area[f] < best)
-        on_floor[take], best[take] = f, floor_area[f]
-    out: list[tuple[int, np.ndarray, float]] = []
+    on_floor = _on_floors(prims.centers[free, :2], plan_lo[floors], plan_hi[floors])
     marks = [set(room.anchors) | set(room.seeds) for room in rooms]
+    out: list[RoomCell] = []
+    by_floor = np.argsort(on_floor, kind="stable")
+    bounds = np.searchsorted(on_floor[by_floor], np.arange(floors.size + 1))
     for f in np.lexsort((plan_lo[floors, 1], plan_lo[floors, 0])).tolist():
-        members = free[on_floor == f]
-        votes = [sum(word_labels[r] in kind_marks for r in members) for kind_marks in marks]
-        if members.size and max(votes) > 0:
-            out.append((int(np.argmax(votes)), members, float(floor_area[f])))
-    seeds: list[tuple[int, np.ndarray]] = []  # (kind, (2,) plan position)
-    loose = free[on_floor == -1]
-    for kind, room in enumerate(rooms):
-        rows = loose[[word_labels[r] in room.seeds for r in loose]]
-        if rows.size == 0:
+        members = np.sort(free[by_floor[bounds[f] : bounds[f + 1]]])
+        if members.size == 0:
             continue
-        lo, hi = prims.mins[rows] - 0.025, prims.maxs[rows] + 0.025
-        _, component = connected_components(touching_pairs(lo, hi), directed=False)
-        found = [
-            prims.centers[rows[component == c], :2].mean(axis=0) for c in range(component.max() + 1)
-        ]
-        seeds += [(kind, p) for p in sorted(found, key=lambda p: (float(p[0]), float(p[1])))]
+        labels = [word_labels[r] for r in members]
+        twins = any(  # seeds over 1 m apart: two rooms' fixtures, not the parts of one
+            len(_seed_instances(prims, members[[lab in room.seeds for lab in labels]], 1.0)) > 1
+            for room in rooms
+            if room.seeds
+        )
+        votes = [sum(lab in kind_marks for lab in labels) for kind_marks in marks]
+        if twins:
+            on_floor[np.isin(free, members)] = -1
+        elif max(votes) > 0:
+            area = float(np.prod(plan_hi[floors[f]] - plan_lo[floors[f]]))
+            out.append(RoomCell(int(np.argmax(votes)), members, area, True))
+    floored = {cell.kind for cell in out}
+    loose = free[on_floor == -1]
+    seeds: list[tuple[int, np.ndarray]] = []  # (kind, (2,) plan position)
+    for kind, room in enumerate(rooms):
+        if kind not in floored:
+            rows = loose[[word_labels[r] in room.seeds for r in loose]]
+            seeds += [(kind, p) for p in _seed_instances(prims, rows)]
     if seeds:
         from scipy.spatial import cKDTree
 
-        where = np.stack([p for _, p in seeds])
-        dist, nearest = cKDTree(where).query(prims.centers[loose, :2])
-        near_enough = dist <= ROOM_REACH
+        dist, nearest = cKDTree(np.stack([p for _, p in seeds])).query(prims.centers[loose, :2])
         for s, (kind, _) in enumerate(seeds):
-            members = loose[(nearest == s) & near_enough]
+            members = loose[(nearest == s) & (dist <= ROOM_REACH)]
             if members.size == 0:  # a seed at the same place as another
                 continue
             lo, hi = plan_lo[members].min(axis=0), plan_hi[members].max(axis=0)
-            out.append((kind, members, float(np.prod(hi - lo))))
-    return sorted(out, key=lambda cell: cell[0])
+            out.append(RoomCell(kind, members, float(np.prod(hi - lo)), False))
+    return sorted(out, key=lambda cell: cell.kind)
 
 
-def ranked_room(
-    cells: list[tuple[int, np.ndarray, float]], kind: int, rank: int
-) -> np.ndarray | None:
+def ranked_room(cells: list[RoomCell], kind: int, rank: int) -> np.ndarray | None:
     """Member rows of the room of `kind` that has `rank` by area (0 the largest, -1 the smallest;
     clipped to the rooms there are), or None when the map shows fewer than two such rooms."""
-    of_kind = [(area, k, rows) for k, (c, rows, area) in enumerate(cells) if c == kind]
+    of_kind = [(cell.area, k, cell.rows) for k, cell in enumerate(cells) if cell.kind == kind]
     if len(of_kind) < 2:
         return None
     of_kind.sort(key=lambda t: (-t[0], t[1]))
@@ -254,13 +312,13 @@ def room_anchor_rows(
     word_labels: list[str],
     rooms: tuple[RoomKind, ...],
     mention: RoomMention,
-    cells: list[tuple[int, np.ndarray, float]] | None = None,
+    cells: list[RoomCell] | None = None,
 ) -> np.ndarray:
-    """Rows of the primitives that mark the room a text names: its kind's anchors and seeds, and
+    """Rows of the primitives that mark the room a text names: its kind's anchors, and
     with a rank word ("the guest bathroom") only those inside the room of that rank by size, when
     the map shows several rooms of the kind (`room_cells`)."""
     room = rooms[mention.kind]
-    marks = set(room.anchors) | set(room.seeds)
+    marks = set(room.anchors)
     rows = np.flatnonzero([label in marks for label in word_labels])
     if mention.rank is None or not room.seeds:
         return rows
@@ -486,7 +544,7 @@ def item_rooms(
     for task in index.hierarchy.tasks:
         task_room[task.id] = room_mention(task.description, rooms)
         for sub in task.subtasks:
-            step_room[sub.id] = room_mention(sub.description, rooms)
+            step_room[sub.id] = step_mention(sub.description, task_room[task.id], rooms)
     out: dict[int, tuple[RoomMention, float]] = {}
     for j in range(len(index.item_ids)):
         sub_id = index.subtask_ids[index.item_subtask[j]]

@@ -43,11 +43,24 @@ ROOM_NAMES: tuple[str, ...] = (
 )  # fmt: skip
 """Room names (bddl's room types, `generated_data/allowed_room_types.csv`, plus common synonyms)."""
 
+RANK_WORDS: dict[str, int] = {
+    "main": 0, "master": 0, "first": 0, "principal": 0, "largest": 0, "biggest": 0, "big": 0,
+    "large": 0, "larger": 0, "bigger": 0, "second": 1, "third": 2, "fourth": 3, "guest": -1,
+    "spare": -1, "smallest": -1, "small": -1, "smaller": -1, "little": -1,
+}  # fmt: skip
+"""Room modifiers that pick one room of a kind by its rank in size (0 the largest, -1 the
+smallest): "the main bathroom" is the largest bathroom, "the guest bedroom" the smallest bedroom."""
+
+SIZE_WORDS: frozenset[str] = frozenset(
+    {"largest", "biggest", "big", "large", "larger", "bigger", "smallest", "small", "smaller", "little"}
+)
+"""Rank words that may describe what follows the room word instead ("the small bathroom mirror")."""
+
 ROOM_MODIFIERS: tuple[str, ...] = (
-    "guest", "main", "master", "spare", "second", "first", "upstairs", "downstairs", "kids",
-    "childrens", "small", "big", "little", "large", "other",
+    *RANK_WORDS, "upstairs", "downstairs", "kids", "childrens", "other",
 )  # fmt: skip
-"""Words that pick one room among several of a kind ("the guest bathroom")."""
+"""Words that pick one room among several of a kind ("the guest bathroom"): the rank words and
+others ("the upstairs bathroom")."""
 
 PLURAL_ONLY: frozenset[str] = frozenset(
     {
