@@ -81,6 +81,25 @@ def test_scene_names_and_absent_targets(reasoner):
     assert reasoner.initial_steps("make a coffee")[0]["items"]
 
 
+def test_a_clause_that_names_an_activity_fits_whatever_the_other_clause(reasoner):
+    from ashita.backends.llm.offline import OfflineConfig, _clauses
+
+    task = "prepare a cup of coffee and bring it to the living room"
+    assert _clauses(task) == ["prepare a cup of coffee", "bring it to the living room"]
+    assert _clauses("lock up and switch every light off") == []  # "lock up": one content word
+    assert _clauses("make a coffee") == []
+    scene = ["cup", "coffee machine", "couch", "coffee table", "refrigerator", "sink", "tv"]
+    steps = reasoner.initial_steps(task, scene)
+    assert {s["activity"] for s in steps} == {"make coffee"}
+    assert [s["items"][0] for s in steps] == ["coffee machine", "cup"]
+    # Without the rule the extra clause dilutes the match below `fit_threshold`: the coffee
+    # machine is left out.
+    whole = OfflineReasoner(config=OfflineConfig(clause_match=False))
+    assert whole.retrieve(task, 1)[0][1] < whole.config.fit_threshold
+    assert reasoner.retrieve(task, 1)[0][1] >= reasoner.config.fit_threshold
+    assert "coffee machine" not in [s["items"][0] for s in whole.initial_steps(task, scene)]
+
+
 def test_decomposition_when_nothing_fits(reasoner):
     task = "use the computer to answer some emails"
     assert max(s for _, s in reasoner.retrieve(task)) < reasoner.config.fit_threshold

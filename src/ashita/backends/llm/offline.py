@@ -52,7 +52,7 @@ from ashita.text.vocab import content_words as _content
 from ashita.text.vocab import stem as _stem
 from ashita.text.vocab import stemmed_words as _words
 
-OFFLINE_REVISION = 3
+OFFLINE_REVISION = 4
 """Revision of the reasoner's answering code, part of its answers' cache name: bump it whenever
 the default answers change without the knowledge changing (a rule, a default setting), so that a
 cached answer of the earlier code is never served as the new one's."""
@@ -124,6 +124,10 @@ class OfflineConfig:
     """With the scene's objects given, an object the knowledge lists as serving a chosen activity
     at least this much (its `relevance` table: the cup for making coffee) gets a step of its own
     when the budget allows. 1.0 turns this off."""
+    clause_match: bool = True
+    """Match each clause of a task of several ("prepare a coffee and bring it to the sofa", split
+    at "and", "then", commas, each with two content words or more) as well as the whole text, and
+    take the best: extra clauses do not dilute the word overlap of the one that names an activity."""
     step_match_is_step: bool = True
     """A task that matches one of an activity's steps better than the activity's names (the step's
     own match, before `subtask_to_activity`; "close the curtains": a step of the bedtime routine)
@@ -279,6 +283,16 @@ _OBJECT_OPENERS = frozenset(
     "it them on off".split()
 )
 """Words that open a verb's object (or its particle): after them the word before is a verb."""
+
+
+_CLAUSE_SPLIT = re.compile(r"\s*(?:\band then\b|\band\b|\bthen\b)\s*")
+
+
+def _clauses(text: str) -> list[str]:
+    """The clauses of a text of several ("make a coffee and bring it to the sofa" -> "make a
+    coffee", "bring it to the sofa"), each with at least two content words; none for one clause."""
+    parts = [p for p in _CLAUSE_SPLIT.split(text.lower()) if len(_content(p)) >= 2]
+    return parts if len(parts) >= 2 else []
 
 
 _CLAUSE_OPENERS = frozenset("and then please to or also just now first next so".split())
@@ -473,9 +487,16 @@ class OfflineReasoner:
         return np.maximum(by_name, self.config.subtask_to_activity * by_step) * self._act_weight
 
     def activity_scores(self, text: str) -> np.ndarray:
-        """(n_activities,) match of `text` to each activity (its names, or its best subtask)."""
+        """(n_activities,) match of `text` to each activity (its names, or its best subtask); with
+        `clause_match`, the best of the whole text's and each of its clauses' ("make a coffee and
+        bring it to the sofa": the clause "make a coffee" is making coffee, whatever the rest)."""
         match = self._text_match(text)
-        return self._activity_score(match.by_name, match.by_step)
+        scores = self._activity_score(match.by_name, match.by_step)
+        if self.config.clause_match:
+            for clause in _clauses(text):
+                part = self._text_match(clause)
+                scores = np.maximum(scores, self._activity_score(part.by_name, part.by_step))
+        return scores
 
     def subtask_scores(self, text: str) -> np.ndarray:
         """(n_subtasks,) match of `text` to each known subtask description."""
