@@ -52,7 +52,18 @@ RANK_WORDS: dict[str, int] = {
 smallest): "the main bathroom" is the largest bathroom, "the guest bedroom" the smallest bedroom."""
 
 SIZE_WORDS: frozenset[str] = frozenset(
-    {"largest", "biggest", "big", "large", "larger", "bigger", "smallest", "small", "smaller", "little"}
+    {
+        "largest",
+        "biggest",
+        "big",
+        "large",
+        "larger",
+        "bigger",
+        "smallest",
+        "small",
+        "smaller",
+        "little",
+    }
 )
 """Rank words that may describe what follows the room word instead ("the small bathroom mirror")."""
 
