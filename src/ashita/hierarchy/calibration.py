@@ -7,8 +7,9 @@ right); the optional kind model maps the same features to P(the item's grounding
 lies on an object of the item's kind), whichever instance (`Grounding.kind_confidence`). The shipped
 parameters (`calibration.json`, one set of models per grounding mode) are fitted on the benchmark's
 dev suite by `benchmarks/calibrate.py`; `fit_logistic`,
-`expected_calibration_error`, `reliability` and `house_bootstrap_ece` (the ECE's spread and noise
-floor over suites of a given number of houses) are the pure pieces it and the bench report use.
+`expected_calibration_error`, `reliability`, `house_bootstrap_ece` (the ECE's spread and noise
+floor over suites of a given number of houses) and `ece_if_calibrated` (the noise floor at a given
+set of confidences) are the pure pieces it and the bench report use.
 """
 
 from __future__ import annotations
