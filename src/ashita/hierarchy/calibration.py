@@ -126,6 +126,18 @@ def task_vector(step_probabilities: Sequence[float], clarity: float) -> np.ndarr
     return np.array([log_all, float(clarity), log_all * float(clarity)])
 
 
+def _require_names(names, allowed: Sequence[str], key: str, path) -> None:
+    """`names` must be a non-empty list of distinct names among `allowed` (one error line)."""
+    require(
+        isinstance(names, list)
+        and len(names) > 0
+        and all(isinstance(n, str) and n in allowed for n in names)
+        and len(set(names)) == len(names),
+        path,
+        f"{key} must be a non-empty list of distinct names among {list(allowed)}",
+    )
+
+
 @dataclass(frozen=True)
 class Calibration:
     """Per grounding mode ("context", "paper"), its fitted models; `info` records how."""
@@ -167,23 +179,9 @@ class Calibration:
             obj.get("format") == CALIBRATION_FORMAT, path, f"format must be '{CALIBRATION_FORMAT}'"
         )
         names = obj.get("features")
-        require(
-            isinstance(names, list)
-            and len(names) > 0
-            and all(isinstance(n, str) and n in FEATURES for n in names)
-            and len(set(names)) == len(names),
-            path,
-            f"features must be a non-empty list of distinct names among {list(FEATURES)}",
-        )
+        _require_names(names, FEATURES, "features", path)
         task_names = obj.get("task_features", list(LEGACY_TASK_FEATURES))
-        require(
-            isinstance(task_names, list)
-            and len(task_names) > 0
-            and all(isinstance(n, str) and n in TASK_FEATURES for n in task_names)
-            and len(set(task_names)) == len(task_names),
-            path,
-            f"task_features must be a non-empty list of distinct names among {list(TASK_FEATURES)}",
-        )
+        _require_names(task_names, TASK_FEATURES, "task_features", path)
         models = {}
         require(isinstance(obj.get("models"), dict), path, "'models' must be an object")
         for name, pair in obj["models"].items():
