@@ -126,8 +126,8 @@ class OfflineConfig:
     when the budget allows. 1.0 turns this off."""
     clause_match: bool = True
     """Match each clause of a task of several ("prepare a coffee and bring it to the sofa", split
-    at "and", "then", commas, each with two content words or more) as well as the whole text, and
-    take the best: extra clauses do not dilute the word overlap of the one that names an activity."""
+    at "and" and "then", not at commas; each with two content words or more) as well as the whole
+    text, and take the best: extra clauses do not dilute the overlap of the one naming an activity."""
     step_match_is_step: bool = True
     """A task that matches one of an activity's steps better than the activity's names (the step's
     own match, before `subtask_to_activity`; "close the curtains": a step of the bedtime routine)
