@@ -78,6 +78,16 @@ def test_main_is_the_largest_room_and_guest_the_smallest():
     assert room_anchor_rows(prims, labels, ROOMS, RoomMention(BATH)).tolist() == [0, 1, 3, 4]
 
 
+def test_a_ranked_room_without_anchors_is_marked_by_its_seed():
+    living = next(k for k, r in enumerate(ROOMS) if "living room" in r.words)
+    assert "couch" in ROOMS[living].seeds and "couch" not in ROOMS[living].anchors
+    prims, labels = _scene([])
+    labels = ["couch", "chair", "lamp", "sofa", "chair", "lamp"]  # two living rooms
+    assert room_anchor_rows(prims, labels, ROOMS, RoomMention(living, 0)).tolist() == [0]
+    assert room_anchor_rows(prims, labels, ROOMS, RoomMention(living, -1)).tolist() == [3]
+    assert room_anchor_rows(prims, labels, ROOMS, RoomMention(living)).tolist() == [3]  # anchors
+
+
 def test_one_room_of_the_kind_keeps_all_its_anchors():
     prims, labels = _scene([])
     labels[3] = "chair"  # the second toilet is gone: one bathroom

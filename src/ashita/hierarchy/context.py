@@ -316,7 +316,7 @@ def room_anchor_rows(
 ) -> np.ndarray:
     """Rows of the primitives that mark the room a text names: its kind's anchors, and
     with a rank word ("the guest bathroom") only those inside the room of that rank by size, when
-    the map shows several rooms of the kind (`room_cells`)."""
+    the map shows several rooms of the kind (`room_cells`); its seeds when it holds no anchor."""
     room = rooms[mention.kind]
     marks = set(room.anchors)
     rows = np.flatnonzero([label in marks for label in word_labels])
@@ -324,7 +324,13 @@ def room_anchor_rows(
         return rows
     cells = room_cells(prims, word_labels, rooms) if cells is None else cells
     inside = ranked_room(cells, mention.kind, mention.rank)
-    return rows if inside is None else np.intersect1d(rows, inside)
+    if inside is None:
+        return rows
+    marked = np.intersect1d(rows, inside)
+    if marked.size == 0:  # a room known by its seed only (a couch, no "sofa" anchor): the seed
+        seeds = set(room.seeds)
+        marked = inside[[word_labels[r] in seeds for r in inside]]
+    return marked
 
 
 @dataclass(frozen=True)
