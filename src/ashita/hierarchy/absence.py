@@ -319,19 +319,15 @@ INSTANCE_CAP = 4.5
 def kind_instances(kind_rows: np.ndarray, prims: PrimitiveSet) -> tuple[np.ndarray, np.ndarray]:
     """Instances among the primitives of a kind: (component of each row in `kind_rows`, (K, 3)
     instance centres, the mean of their primitives' centres)."""
-    from scipy.sparse.csgraph import connected_components
-
-    from ashita.hierarchy.context import touching_pairs
+    from ashita.hierarchy.context import touching_groups
 
     if kind_rows.size == 0:
         return np.zeros(0, dtype=np.int64), np.zeros((0, 3))
-    lo = prims.mins[kind_rows] - INSTANCE_TOUCH / 2
-    hi = prims.maxs[kind_rows] + INSTANCE_TOUCH / 2
-    _, component = connected_components(touching_pairs(lo, hi), directed=False)
+    component = touching_groups(prims, kind_rows, INSTANCE_TOUCH)
     centres = np.stack(
         [prims.centers[kind_rows[component == c]].mean(axis=0) for c in range(component.max() + 1)]
     )
-    return np.asarray(component, dtype=np.int64), centres
+    return component, centres
 
 
 def instance_posterior(
@@ -435,8 +431,8 @@ def _with_instances(
                     rows = room_anchor_rows(prims, labels, rooms, room, cells)
                     anchor_cache[room] = prims.centers[rows]
                 anchors = anchor_cache[room]
+            task_centre = np.median(np.stack(others), axis=0) if others else None
             for item in sub.items:
-                task_centre = np.median(np.stack(others), axis=0) if others else None
                 context[item.id] = (task_centre, anchors)
 
     def updated(ev: Evidence) -> Evidence:

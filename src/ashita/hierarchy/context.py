@@ -207,8 +207,7 @@ def _seed_instances(prims: PrimitiveSet, rows: np.ndarray, gap: float = 0.05) ->
     metres of each other (touching parts of one object), ordered by position."""
     if rows.size == 0:
         return []
-    lo, hi = prims.mins[rows] - gap / 2, prims.maxs[rows] + gap / 2
-    _, component = connected_components(touching_pairs(lo, hi), directed=False)
+    component = touching_groups(prims, rows, gap)
     found = [
         prims.centers[rows[component == c], :2].mean(axis=0) for c in range(component.max() + 1)
     ]
@@ -388,6 +387,14 @@ def touching_pairs(lo: np.ndarray, hi: np.ndarray) -> sparse.csr_matrix:
     return sparse.csr_matrix((np.ones(i.shape[0], dtype=bool), (i, j)), shape=(n, n))
 
 
+def touching_groups(prims: PrimitiveSet, rows: np.ndarray, gap: float) -> np.ndarray:
+    """(len(rows),) group label of each of `rows`: connected groups of primitives whose boxes come
+    within `gap` metres of each other (the parts of one object). `rows` must not be empty."""
+    lo, hi = prims.mins[rows] - gap / 2, prims.maxs[rows] + gap / 2
+    _, component = connected_components(touching_pairs(lo, hi), directed=False)
+    return np.asarray(component, dtype=np.int64)
+
+
 def instances(
     rows: np.ndarray, prims: PrimitiveSet, sims: np.ndarray, config: ContextConfig
 ) -> list[Instance]:
@@ -400,9 +407,7 @@ def instances(
     best = sims[rows].max()
     if best > 0:
         rows = rows[sims[rows] >= config.similarity_floor * best]
-    lo = prims.mins[rows] - config.touch / 2
-    hi = prims.maxs[rows] + config.touch / 2
-    _, component = connected_components(touching_pairs(lo, hi), directed=False)
+    component = touching_groups(prims, rows, config.touch)
     out = []
     for comp in range(component.max() + 1):
         members = rows[component == comp]

@@ -193,18 +193,28 @@ def _dice(query: frozenset[str], targets: Sequence[frozenset[str]]) -> np.ndarra
     return np.array([2.0 * len(query & t) / (len(query) + len(t)) if t else 0.0 for t in targets])
 
 
+def _weight_sum(words: frozenset[str], weight: dict[str, float]) -> float:
+    """w(words): exactly rounded (no set-order effect); a word `weight` lacks weighs 0."""
+    return math.fsum(weight.get(t, 0.0) for t in words)
+
+
 def _weighted_dice(
-    query: frozenset[str], targets: Sequence[frozenset[str]], weight: dict[str, float]
+    query: frozenset[str],
+    targets: Sequence[frozenset[str]],
+    weight: dict[str, float],
+    target_weights: Sequence[float] | None = None,
 ) -> np.ndarray:
-    """Dice with word weights: 2 w(Q & T) / (w(Q) + w(T)); a query word `weight` lacks weighs 0."""
-    wq = math.fsum(weight.get(t, 0.0) for t in query)  # exactly rounded: no set-order effect
+    """Dice with word weights: 2 w(Q & T) / (w(Q) + w(T)); `target_weights`: the targets' w(T)
+    when known (`_weight_sum`; the reasoner computes them once per knowledge)."""
+    wq = _weight_sum(query, weight)
     if wq <= 0.0:
         return np.zeros(len(targets))
+    if target_weights is None:
+        target_weights = [_weight_sum(t, weight) for t in targets]
     out = np.zeros(len(targets))
-    for k, t in enumerate(targets):
+    for k, (t, wt) in enumerate(zip(targets, target_weights, strict=True)):
         if t:
-            shared = math.fsum(weight.get(x, 0.0) for x in query & t)
-            out[k] = 2.0 * shared / (wq + math.fsum(weight.get(x, 0.0) for x in t))
+            out[k] = 2.0 * _weight_sum(query & t, weight) / (wq + wt)
     return out
 
 
@@ -400,6 +410,7 @@ class OfflineReasoner:
                 df[t] = df.get(t, 0) + 1
         n_docs = len(docs)
         self._idf = {t: float(np.log((n_docs + 1) / (c + 0.5))) for t, c in sorted(df.items())}
+        self._variant_idf = [_weight_sum(ws, self._idf) for ws in self._variant_words]
 
         self._names = kb.name_table()  # lower-case name/synonym -> canonical
         self._item_names = sorted(self._names)
@@ -458,7 +469,8 @@ class OfflineReasoner:
         cosine = self._variant_emb @ emb
         plain = w * cosine + (1.0 - w) * _dice(query, self._variant_words)
         weighted = (
-            w * cosine + (1.0 - w) * _weighted_dice(query, self._variant_words, self._idf)
+            w * cosine
+            + (1.0 - w) * _weighted_dice(query, self._variant_words, self._idf, self._variant_idf)
             if self.config.idf_overlap
             else plain
         )
