@@ -166,10 +166,12 @@ MIN_OBJECTS = 150
 
 
 def find_inventories(path: str | os.PathLike | None = None) -> Path | None:
-    """The folder of HM3D inventories: `path`, $ASHITA_HM3D_INVENTORIES, or shared/data beside
-    the repository; None when none is found."""
+    """The folder of HM3D inventories: `path`, $ASHITA_HM3D_INVENTORIES, or shared/data in or up
+    to two folders above the repository; None when none is found."""
     candidates = [path, os.environ.get("ASHITA_HM3D_INVENTORIES")]
-    candidates += [base / "shared" / "data" / "hm3d_inventories" for base in (_REPO, _REPO.parent)]
+    candidates += [
+        base / "shared" / "data" / "hm3d_inventories" for base in (_REPO, *_REPO.parents[:2])
+    ]
     for candidate in candidates:
         if candidate and Path(candidate).is_dir() and any(Path(candidate).glob("*.json")):
             return Path(candidate)
@@ -291,7 +293,9 @@ def build_scenes(folder: Path, count: int = HOUSES) -> dict[str, tuple[str, ...]
 
     encoder = make_encoder()
     bank = WordBank.build(encoder)
-    return {p.stem: scene_names(read_inventory(p), encoder, bank) for p in pick_houses(folder, count)}
+    return {
+        p.stem: scene_names(read_inventory(p), encoder, bank) for p in pick_houses(folder, count)
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -302,7 +306,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     folder = find_inventories(args.inventories)
     if folder is None:
-        print("published_tasks: error: no HM3D inventories found (--inventories DIR)", file=sys.stderr)
+        print(
+            "published_tasks: error: no HM3D inventories found (--inventories DIR)", file=sys.stderr
+        )
         return 2
     from ashita.backends.llm import make_llm
 

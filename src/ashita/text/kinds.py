@@ -103,6 +103,7 @@ _MERGED: dict[str, str] = {
     "electric_refrigerator.n.01": "refrigerator.n.01",
     "photograph.n.01": "painting.n.01",
     "light.n.02": "lamp.n.01",  # "switch on the bathroom light": the lamp
+    "lamp.n.02": "lamp.n.01",  # WordNet's table and floor lamps are furniture; a task's lamps
 }
 # Synsets too general to make two things the same kind.
 _GENERAL_DEPTH = 3

@@ -42,7 +42,9 @@ from ashita.backends.llm.base import Query
 from ashita.backends.llm.knowledge import Knowledge, KnownSubtask, load_knowledge
 from ashita.errors import BackendError, ConfigError
 from ashita.text.vocab import (
+    PLURAL_ONLY,
     ROOM_MODIFIERS,
+    ROOM_NAMES,
     STOP_WORDS,
     normalise_words,
     singular,
@@ -52,7 +54,7 @@ from ashita.text.vocab import content_words as _content
 from ashita.text.vocab import stem as _stem
 from ashita.text.vocab import stemmed_words as _words
 
-OFFLINE_REVISION = 4
+OFFLINE_REVISION = 5
 """Revision of the reasoner's answering code, part of its answers' cache name: bump it whenever
 the default answers change without the knowledge changing (a rule, a default setting), so that a
 cached answer of the earlier code is never served as the new one's."""
@@ -247,6 +249,12 @@ the word overlap of a text match, so that "tidy the dining room" does not match 
 for sharing "room" (room names themselves stay: "clean the bathroom")."""
 
 
+_ROOM_PHRASES = tuple(
+    sorted((tuple(r.split()) for r in ROOM_NAMES), key=lambda r: (-len(r), r))
+)
+"""Room names as word sequences, longest first."""
+
+
 _LANDMARK = tuple(
     tuple(p.split())
     for p in ("next to", "close to", "in front of", "by", "near", "beside", "behind", "opposite")
@@ -278,6 +286,30 @@ def _match_words(text: str) -> frozenset[str]:
     no longer matches "turn off the lights" word for word (particles are stop words otherwise)."""
     particles = {f"~{m}" for m in _SWITCHED.findall(text.lower())}
     return (_content(text) - _PLACE_WORDS) | particles
+
+
+def _says_word(said: str, name: str) -> bool:
+    """Whether the text's word `said` is the name's word `name` or a plural of it ("towels",
+    "dishes", "potatoes"; not "clothes" for "cloth", "glasses" for "glass": plural-only words)."""
+    if said == name:
+        return True
+    if said in PLURAL_ONLY:
+        return False
+    return singular(said) == name or said in (name + "s", name + "es")
+
+
+def _says(said: str, name: str) -> bool:
+    """Whether the words `said` (a text's, lower case) are the name `name` word for word, up to
+    plurals (`_says_word`)."""
+    a, b = said.split(), _LETTERS_ONLY.findall(name.lower())
+    return len(a) == len(b) and all(_says_word(x, y) for x, y in zip(a, b, strict=True))
+
+
+def _says_words(text_words: Sequence[str], name: str) -> bool:
+    """Whether each content word of `name` is one of `text_words` (`_says_word`): the text names
+    the scene's "glass", not its "glasses", by "a glass of water"."""
+    wanted = [w for w in _LETTERS_ONLY.findall(name.lower()) if _stem(w) not in STOP_WORDS]
+    return all(any(_says_word(t, w) for t in text_words) for w in wanted)
 
 
 def _verb_first(words: Sequence[str]) -> bool:
@@ -462,7 +494,7 @@ class OfflineReasoner:
         hit = self._match_cache.get(text)
         if hit is not None:
             return hit
-        stripped = strip_location(text)
+        stripped = self.without_room_modifiers(strip_location(text))
         w = self.config.embedding_weight
         emb = self._encode([stripped])[0]
         query = _match_words(stripped)
@@ -552,8 +584,10 @@ class OfflineReasoner:
                 if tuple(words[start : start + n]) == phrase and not any(taken[start : start + n]):
                     said = " ".join(raw[start : start + n])
                     names = self._surface[phrase]
-                    if said not in names[item] and any(said in v for v in names.values()):
-                        continue  # the text says another item's name ("clothes", not "cloth")
+                    if not any(_says(said, n) for n in names[item]):
+                        # Stems alike, words not: the text says another name ("clean clothes"
+                        # is no "clean cloth", "bedding" no "bed").
+                        continue
                     taken[start : start + n] = [True] * n
                     found.append((start, item))
         found.sort()
@@ -567,6 +601,47 @@ class OfflineReasoner:
         """`mentioned_items` of `text` but for landmarks: an object named only to say where
         another one is ("turn on the lamp *by the couch*") is not acted on."""
         return self.mentioned_items(self.without_landmarks(text))
+
+    def without_room_modifiers(self, text: str) -> str:
+        """`text` without the room names that only say which object ("clean the *bathroom*
+        mirror", "sweep the *kitchen* floor", "the *living room* rug": the mirror, the floor, the
+        rug), so that the room does not draw the match to the room's activity; a room name
+        followed by no object name stays ("clean the bathroom"), and so does one that is part of
+        a known item's own name ("kitchen counter"; a mere synonym such as "bathroom mirror" for
+        the mirror does not keep it). `text` itself when nothing is left out."""
+        self._build()
+        from ashita.text.kinds import exact_kind_of
+
+        words = _LETTERS_ONLY.findall(text.lower())
+
+        def object_word(word: str) -> bool:
+            one = singular(word)
+            return word not in _NOT_AN_OBJECT and (
+                one in self._names or exact_kind_of(one) is not None
+            )
+
+        out: list[str] = []
+        dropped = False
+        k = 0
+        while k < len(words):
+            room = next((r for r in _ROOM_PHRASES if tuple(words[k : k + len(r)]) == r), None)
+            j = k + len(room) if room else k
+            if (
+                room is not None
+                and j < len(words)
+                and object_word(words[j])
+                and not self._item_named(" ".join([*words[k:j], singular(words[j])]))
+            ):
+                dropped = True
+                k = j
+                continue
+            out.append(words[k])
+            k += 1
+        return " ".join(out) if dropped and _content(" ".join(out)) else text
+
+    def _item_named(self, name: str) -> bool:
+        """Whether `name` is a known item's own name (not a synonym of another item's)."""
+        return self._names.get(name) == name
 
     def without_landmarks(self, text: str) -> str:
         """`text` without its landmark phrases: a locative preposition ("by", "next to", "near",
@@ -1021,7 +1096,12 @@ class OfflineReasoner:
         # A kind the task names through an object the scene holds by that very name ("the dining
         # table") does not make every object of the kind named (not the desk, not the coffee table).
         items = [self.resolve_item(n) for n in pool]
-        said = {k for k, n in enumerate(pool) if _content(n) and _content(n) <= words}
+        text_words = _LETTERS_ONLY.findall(acted.lower())
+        said = {
+            k
+            for k, n in enumerate(pool)
+            if _content(n) and _content(n) <= words and _says_words(text_words, n)
+        }
         by_name = {kind_of(pool[k]) for k in said}
         task_kinds = _kinds_in(acted) - by_name
         # Likewise a known item the task names that the scene holds by the task's own words ("wipe
