@@ -169,3 +169,23 @@ def test_stems_alike_but_words_not_name_no_object(reasoner):
     scene = ["glass", "glasses", "faucet", "sink", "refrigerator"]
     targets = [s["items"][0] for s in reasoner.initial_steps("pour a glass of water", scene)]
     assert "glass" in targets and "glasses" not in targets
+
+
+def test_daylight_is_no_lamp(reasoner):
+    assert reasoner.acted_on_items("open the curtains to let in the morning light") == ["curtain"]
+    assert reasoner.acted_on_items("open the blinds to let some light in") == ["blinds"]
+    assert reasoner.acted_on_items("put a fresh light bulb in the lamp") == ["light bulb", "lamp"]
+    scene = ["curtain", "window", "lamp", "bed", "pillow", "nightstand"]
+    task = "open the curtains to let in the morning light"
+    assert [s["items"][0] for s in reasoner.initial_steps(task, scene)] == ["curtain"]
+
+
+def test_of_the_matching_activities_those_acting_on_the_named_objects_are_taken(reasoner):
+    scene = ["toy", "basket", "bed", "wardrobe", "pillow", "blanket", "book", "shelf", "couch"]
+    task = "tidy up the kids' toys"
+    ranked = [name for name, score in reasoner.retrieve(task, 2)]
+    assert "tidy the bedroom" in ranked  # matches the words, acts on no toy
+    steps = reasoner.initial_steps(task, scene)
+    assert steps[0]["items"][0] == "toy"
+    assert {s["activity"] for s in steps} <= {"tidy the living room", ""}
+    assert "bed" not in [s["items"][0] for s in steps]

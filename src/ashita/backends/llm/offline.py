@@ -54,7 +54,7 @@ from ashita.text.vocab import content_words as _content
 from ashita.text.vocab import stem as _stem
 from ashita.text.vocab import stemmed_words as _words
 
-OFFLINE_REVISION = 5
+OFFLINE_REVISION = 6
 """Revision of the reasoner's answering code, part of its answers' cache name: bump it whenever
 the default answers change without the knowledge changing (a rule, a default setting), so that a
 cached answer of the earlier code is never served as the new one's."""
@@ -249,9 +249,7 @@ the word overlap of a text match, so that "tidy the dining room" does not match 
 for sharing "room" (room names themselves stay: "clean the bathroom")."""
 
 
-_ROOM_PHRASES = tuple(
-    sorted((tuple(r.split()) for r in ROOM_NAMES), key=lambda r: (-len(r), r))
-)
+_ROOM_PHRASES = tuple(sorted((tuple(r.split()) for r in ROOM_NAMES), key=lambda r: (-len(r), r)))
 """Room names as word sequences, longest first."""
 
 
@@ -260,6 +258,12 @@ _LANDMARK = tuple(
     for p in ("next to", "close to", "in front of", "by", "near", "beside", "behind", "opposite")
 )
 """Locative prepositions: the object after them says where another one is."""
+_DAYLIGHT = re.compile(
+    r"\b(?:(?:morning|natural|day|sun|afternoon)\s+light|daylight|sunlight"
+    r"|let\s+(?:in\s+)?(?:the\s+|some\s+|more\s+)?light)s?\b"
+)
+"""Light that comes in through a window, not a lamp ("open the curtains to let in the morning
+light"): no object acted on (`OfflineReasoner.without_landmarks`)."""
 _DETERMINERS = frozenset("the a an my your our their his her this that".split())
 _LETTERS_ONLY = re.compile(r"[a-z]+")
 
@@ -646,9 +650,10 @@ class OfflineReasoner:
     def without_landmarks(self, text: str) -> str:
         """`text` without its landmark phrases: a locative preposition ("by", "next to", "near",
         ...), a determiner, and the object name after it (two words when they name an object;
-        plurals too: "near the books")."""
+        plurals too: "near the books"); and without daylight ("let in the morning light": no
+        lamp to act on). Lower case."""
         self._build()
-        words = _LETTERS_ONLY.findall(text.lower())
+        words = _LETTERS_ONLY.findall(_DAYLIGHT.sub(" ", text.lower()))
 
         def named(phrase: list[str]) -> bool:
             return bool(phrase) and (
@@ -855,6 +860,14 @@ class OfflineReasoner:
                 ) >= enough:
                     break
             chosen.append(a)
+        if cfg.named_suffice and named_present and len(chosen) > 1:
+            # The task names objects the scene holds ("tidy up the kids' toys"): of the activities
+            # that match it, those acting on one of them (tidying the living room: the toys into
+            # the basket), not the one that merely matches the words (tidying the bedroom).
+            present = {item for item, name in zip(acted, in_scene, strict=True) if name is not None}
+            on_named = [a for a in chosen if present & self._activity_items[a]]
+            if on_named:
+                chosen = on_named
         if not chosen and scene and not named_absent:
             # The object most relevant to the task, however weakly (as the last resort below);
             # not when the task names an object the scene lacks: the most relevant object left
