@@ -138,11 +138,11 @@ def _task_rows(rows, p):
 CLARITY = FEATURES.index("scene_clarity")
 ITEM_L2 = 1.0
 """L2 penalty of the item and kind models (on standardised features)."""
-TASK_L2 = 1.0
+TASK_L2 = 0.1
 """L2 penalty of the task model (on standardised inputs)."""
 REPEATS = 10
 """House partitions of the repeated cross-validation (the first is the fixed one)."""
-SUITE_HOUSES = 12
+SUITE_HOUSES = 26
 """Houses of the reported suite: the size the noise floor is estimated for."""
 
 

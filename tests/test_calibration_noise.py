@@ -92,13 +92,13 @@ def test_fit_mode_recovers_independent_steps(fitted):
 
 def test_fit_mode_reports_the_noise_floor(fitted):
     _, info = fitted
-    floor = info["ece_noise_floor_12_houses"]
+    floor = info[f"ece_noise_floor_{calibrate.SUITE_HOUSES}_houses"]
     for level in ("steps", "tasks"):
         for setting in ("gt", "realistic"):
             f = floor[level][setting]
             assert 0.0 < f["perfect_mean"] < f["perfect_p90"] < 0.2
             assert 0.0 <= f["perfect_share_le_0.05"] <= 1.0
-    # On calibrated synthetic rows the model's own 12-house ECE is about the floor.
+    # On calibrated synthetic rows the model's own ECE at the reported suite's size is about the floor.
     steps = floor["steps"]["gt"]
     assert steps["perfect_mean"] - 0.01 < steps["model_mean"] < steps["perfect_mean"] + 0.03
     assert set(info["ece_steps_4fold_held_out_mean_of_3"]) == {"gt", "realistic", "pooled"}

@@ -186,6 +186,18 @@ def test_bench_command_quick_baselines(tmp_path, capsys):
     assert len(data["task_analysis"]) == 4
 
 
+def test_bench_houses_sizes_the_suite(tmp_path, capsys):
+    out = tmp_path / "out"
+    args = ["bench", "--quick", "--houses", "1", "--out", str(out), "--quiet"]
+    assert main([*args, "--methods", "nearest-embedding", "--modes", "grounding"]) == 0
+    data = json.loads((out / "results.json").read_text())
+    assert data["cases"] == ["house00-gt", "house00-realistic"]  # the suite's first house
+    assert main(["bench", "--houses", "0", "--out", str(out)]) == 2
+    assert "--houses must be at least 1, got 0" in capsys.readouterr().err
+    assert main(["bench", "--houses", "2", "--suite", "relational", "--out", str(out)]) == 2
+    assert "--houses sizes the standard suite" in capsys.readouterr().err
+
+
 def test_bench_command_bad_input(tmp_path, capsys):
     assert main(["bench", "--out", str(tmp_path), "--methods", "nope"]) == 2
     assert "unknown method 'nope'" in capsys.readouterr().err

@@ -37,6 +37,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "--quick", action="store_true", help="the quick suite (3 houses x 2 settings)"
     )
     parser.add_argument(
+        "--houses",
+        type=int,
+        metavar="N",
+        help="houses of the standard suite (default 26, or 3 with --quick; a suite's first N houses "
+        "are the same at any N)",
+    )
+    parser.add_argument(
         "--suite",
         choices=["standard", "relational", "relational-dev"],
         default="standard",
@@ -186,7 +193,7 @@ def _modes(text: str) -> tuple[Mode, ...]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ashita.eval.cases import build_relational_suite, build_suite, write_suite
+    from ashita.eval.cases import SuiteConfig, build_relational_suite, build_suite, write_suite
     from ashita.eval.methods import METHODS, describe, select_methods, split_available
     from ashita.eval.report import markdown, summarise, write_report
     from ashita.eval.runner import Executor, ModelSpec, run_grid
@@ -219,8 +226,20 @@ def run(args: argparse.Namespace) -> int:
     (out / MANIFEST).unlink(missing_ok=True)
     start = time.perf_counter()
     suite = getattr(args, "suite", "standard")
+    houses = getattr(args, "houses", None)
+    if houses is not None and (houses < 1 or suite != "standard"):
+        raise AshitaError(
+            f"--houses must be at least 1, got {houses}"
+            if houses < 1
+            else "--houses sizes the standard suite; drop it or --suite"
+        )
     if suite == "standard":
-        cases = build_suite(quick=args.quick, encoder_spec=args.encoder, seed=args.seed)
+        config = SuiteConfig()
+        if houses is not None:
+            config = replace(config, **{"quick_houses" if args.quick else "full_houses": houses})
+        cases = build_suite(
+            quick=args.quick, encoder_spec=args.encoder, seed=args.seed, config=config
+        )
     else:
         cases = build_relational_suite(
             dev=suite == "relational-dev", encoder_spec=args.encoder, seed=args.seed

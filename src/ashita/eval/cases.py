@@ -140,8 +140,10 @@ class SuiteConfig:
 
     quick_houses: int = 3
     """Houses in the quick suite (`ashita bench --quick`)."""
-    full_houses: int = 12
-    """Houses in the full suite."""
+    full_houses: int = 26
+    """Houses in the full suite: 26 x 8 tasks = 208 tasks per setting, the size of the paper's
+    SG3D evaluation (205 tasks), at which the benchmark's rates and calibration errors per setting
+    are resolved to a few points (12 houses until this round; `ashita bench --houses 12`)."""
     twin_heavy_every: int = 3
     """Every n-th house (indices n-1, 2n-1, ...) is twin-heavy; 0 for none."""
     tasks_per_house: int = 8
@@ -166,8 +168,8 @@ def build_suite(
 ) -> list[BenchmarkCase]:
     """The procedural suite: houses x settings, in house order then setting order.
 
-    Quick: 3 houses (the third twin-heavy) x 2 settings = 6 cases; full: 12 houses (4 twin-heavy)
-    x 2 settings = 24 cases. Same arguments, same cases (byte-identical once written).
+    Quick: 3 houses (the third twin-heavy) x 2 settings = 6 cases; full: 26 houses (8 twin-heavy)
+    x 2 settings = 52 cases. Same arguments, same cases (byte-identical once written).
     """
     encoder = make_encoder(encoder_spec)
     cases: list[BenchmarkCase] = []
