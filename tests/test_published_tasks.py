@@ -189,3 +189,14 @@ def test_of_the_matching_activities_those_acting_on_the_named_objects_are_taken(
     assert steps[0]["items"][0] == "toy"
     assert {s["activity"] for s in steps} <= {"tidy the living room", ""}
     assert "bed" not in [s["items"][0] for s in steps]
+
+
+def test_everyday_names_of_real_houses_have_kinds():
+    from ashita.text.kinds import is_a, same_kind
+
+    # HM3D houses name them so; each is a kind bddl's tables know under another name
+    assert same_kind("washbasin", "sink") and same_kind("phone", "telephone")
+    assert same_kind("vacuum cleaner", "vacuum") and same_kind("stovetop", "stove")
+    assert same_kind("kitchen island", "counter") and same_kind("photo", "picture")
+    assert is_a("mobile phone", "phone")  # the alias named a kind the tables lack ("cellphone")
+    assert not same_kind("glasses", "glass")  # eyeglasses, not drinking glasses
