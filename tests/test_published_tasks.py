@@ -200,3 +200,16 @@ def test_everyday_names_of_real_houses_have_kinds():
     assert same_kind("kitchen island", "counter") and same_kind("photo", "picture")
     assert is_a("mobile phone", "phone")  # the alias named a kind the tables lack ("cellphone")
     assert not same_kind("glasses", "glass")  # eyeglasses, not drinking glasses
+
+
+def test_a_compound_of_another_kind_is_not_its_head_nouns_item(reasoner):
+    from ashita.backends.llm.offline import _other_kind
+    from ashita.text.kinds import is_a
+
+    assert not is_a("flower pot", "pot")  # a plant pot, not a cooking pot
+    assert _other_kind("flower pot", "pot") and not _other_kind("coffee table", "table")
+    assert reasoner.resolve_item("flower pot") != reasoner.resolve_item("pot")
+    assert reasoner.resolve_item("bathroom counter") == "kitchen counter"  # no kind of its own
+    scene = ["coffee machine", "cup", "flower pot", "sink", "refrigerator"]
+    steps = reasoner.initial_steps("brew a pot of coffee", scene)
+    assert "flower pot" not in [s["items"][0] for s in steps]

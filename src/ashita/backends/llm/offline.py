@@ -54,7 +54,7 @@ from ashita.text.vocab import content_words as _content
 from ashita.text.vocab import stem as _stem
 from ashita.text.vocab import stemmed_words as _words
 
-OFFLINE_REVISION = 7
+OFFLINE_REVISION = 8
 """Revision of the reasoner's answering code, part of its answers' cache name: bump it whenever
 the default answers change without the knowledge changing (a rule, a default setting), so that a
 cached answer of the earlier code is never served as the new one's."""
@@ -316,6 +316,18 @@ def _says_words(text_words: Sequence[str], name: str) -> bool:
     return all(any(_says_word(t, w) for t in text_words) for w in wanted)
 
 
+def _other_kind(name: str, item: str) -> bool:
+    """Whether `name` is a kind of its own (`exact_kind_of`) that is neither `item`'s kind nor a
+    kind of it, nor the reverse: a "flower pot" is no "pot" (a cooking pot), a "coffee table" is a
+    "table"."""
+    from ashita.text.kinds import exact_kind_of, is_a, kind_of
+
+    mine, theirs = exact_kind_of(name), kind_of(item)
+    if mine is None or theirs is None or mine == theirs:
+        return False
+    return not (is_a(name, theirs) or is_a(item, mine))
+
+
 def _verb_first(words: Sequence[str]) -> bool:
     """Whether the first of `words` is a verb by its particle: "switch on the light", "turn off
     the tv" (the switch and the turn are no items)."""
@@ -551,7 +563,9 @@ class OfflineReasoner:
         return self._text_match(text).subtasks
 
     def resolve_item(self, name: str) -> str | None:
-        """The known item a name denotes: exact name or synonym, head noun, or close embedding."""
+        """The known item a name denotes: exact name or synonym, head noun (unless the name is a
+        kind of its own that is not the head's: a "flower pot" is no cooking pot), or close
+        embedding."""
         self._build()
         key = normalise_words(name)
         if key in self._names:
@@ -562,7 +576,9 @@ class OfflineReasoner:
             if phrase == stems:
                 return item
         if len(words) > 1 and words[-1] in self._names:
-            return self._names[words[-1]]
+            head = self._names[words[-1]]
+            if not _other_kind(key, head):
+                return head
         if not key:
             return None
         cosine = self._item_name_emb @ self._encode([key])[0]
