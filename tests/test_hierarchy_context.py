@@ -215,3 +215,40 @@ def test_vectorised_centre_search_equals_one_centre_at_a_time():
         config = ContextConfig(distinct_twins=bool(trial % 3))
         expected = _choose_one_centre_at_a_time(unary, positions, config, groups)
         assert choose_instances(unary, positions, config, groups) == expected
+
+
+def test_a_touching_neighbour_of_another_kind_is_no_part(encoder):
+    from ashita.hierarchy.context import PartKinds, instances
+    from ashita.hierarchy.wordbank import WordBank
+
+    # A thin tv standing on a low tv stand (the boxes touch), a couch across the room.
+    rows = [
+        ("tv", (2.0, 0.10, 0.95), (1.0, 0.06, 0.6)),
+        ("tv stand", (2.0, 0.25, 0.30), (1.4, 0.45, 0.6)),
+        ("couch", (2.0, 3.0, 0.40), (2.0, 0.9, 0.8)),
+    ]
+    prims = PrimitiveSet(
+        ids=np.arange(len(rows), dtype=np.int64),
+        centers=np.asarray([r[1] for r in rows], dtype=np.float64),
+        extents=np.asarray([r[2] for r in rows], dtype=np.float64),
+        features=np.asarray(encoder.encode([r[0] for r in rows]), dtype=np.float32),
+        encoder=encoder.spec,
+        name="tv-room",
+    )
+    unit = prims.unit_features()
+    name = np.asarray(encoder.encode(["tv"]), dtype=np.float64)[0]
+    sims = unit @ (name / np.linalg.norm(name))
+    config = ContextConfig()
+    assert sims[1] >= config.similarity_floor * sims[0]  # the stand passes the name's floor
+    candidates = np.array([0, 1])
+    (merged,) = instances(candidates, prims, sims, config)  # without the rule: one instance
+    assert merged.rows == (0, 1)
+    lo, hi = prims.mins[0], prims.maxs[0]
+    assert not np.all((lo <= merged.position) & (merged.position <= hi))  # off the tv
+    parts = PartKinds(prims, WordBank.build(encoder))
+    (tv,) = instances(candidates, prims, sims, config, parts, "tv")
+    assert tv.rows == (0,) and np.allclose(tv.position, prims.centers[0])
+    # A part of the item's kind stays; a lead of another kind leaves the group as it is.
+    assert parts.keep(np.array([0, 1]), 0, "television").tolist() == [0]  # a synonym
+    assert parts.keep(np.array([0, 1]), 1, "tv").tolist() == [0, 1]  # the lead says "tv stand"
+    assert parts.labels == {0: "television", 1: "tv stand"}  # word-bank names, each asked once

@@ -81,6 +81,12 @@ class ContextConfig:
     landmark_floor: float = 0.9
     """Landmark candidates: primitives at least this fraction as similar to the landmark's name as
     the most similar primitive of the scene."""
+    part_kinds: bool = True
+    """The parts of one instance share its kind: when the instance's most similar primitive is
+    named (by the word bank) as the item's kind, a touching primitive named as another kind (the
+    stand under a tv, which "tv" matches at 0.78) is a neighbour, not a part, and leaves the
+    instance, whose position then stays on the object. Needs the scene's text encoder; off: every
+    touching candidate is a part (the rule before)."""
 
     def __post_init__(self) -> None:
         checks.positive("sigma", self.sigma, checks.MAX_METRES)
@@ -396,11 +402,17 @@ def touching_groups(prims: PrimitiveSet, rows: np.ndarray, gap: float) -> np.nda
 
 
 def instances(
-    rows: np.ndarray, prims: PrimitiveSet, sims: np.ndarray, config: ContextConfig
+    rows: np.ndarray,
+    prims: PrimitiveSet,
+    sims: np.ndarray,
+    config: ContextConfig,
+    parts: PartKinds | None = None,
+    name: str = "",
 ) -> list[Instance]:
     """Connected groups of touching primitive boxes among `rows` (parts of one object).
 
-    sims: (N,) similarity of every scene primitive to the item's name.
+    sims: (N,) similarity of every scene primitive to the item's name. `parts` (with the item's
+    `name`): drop from each group the members of another kind (`PartKinds.keep`).
     """
     if rows.size == 0:
         return []
@@ -411,6 +423,8 @@ def instances(
     out = []
     for comp in range(component.max() + 1):
         members = rows[component == comp]
+        if parts is not None and members.size > 1:
+            members = parts.keep(members, int(members[np.argmax(sims[members])]), name)
         out.append(
             Instance(
                 rows=tuple(int(r) for r in members),
@@ -419,6 +433,44 @@ def instances(
             )
         )
     return out
+
+
+class PartKinds:
+    """Which touching candidates are parts of an instance (`ContextConfig.part_kinds`): each
+    primitive's nearest word-bank name (computed once per primitive asked about), and whether two
+    names are of one kind (`absence.same_kind`, memoised)."""
+
+    def __init__(self, prims: PrimitiveSet, bank):
+        self.prims, self.bank = prims, bank
+        self.labels: dict[int, str] = {}
+        self.kinds: dict[tuple[str, str], bool] = {}
+
+    def _label(self, rows: np.ndarray) -> list[str]:
+        new = [int(r) for r in rows if int(r) not in self.labels]
+        if new:
+            found = self.bank.nearest_labels(self.prims.features[np.asarray(new)])
+            self.labels.update(zip(new, found, strict=True))
+        return [self.labels[int(r)] for r in rows]
+
+    def _same(self, a: str, b: str) -> bool:
+        from ashita.hierarchy.absence import same_kind
+
+        if a == b:
+            return True
+        key = (a, b) if a < b else (b, a)
+        if key not in self.kinds:
+            self.kinds[key] = same_kind(a, b)
+        return self.kinds[key]
+
+    def keep(self, members: np.ndarray, lead: int, name: str) -> np.ndarray:
+        """`members` without those of another kind than the item's `name`, when the `lead`
+        primitive (the group's most similar) is of the item's kind; all of them otherwise (the
+        group's names say nothing clear). The lead always stays."""
+        labels = self._label(members)
+        if not name or not self._same(labels[int(np.flatnonzero(members == lead)[0])], name):
+            return members
+        ok = [r == lead or self._same(lab, name) for r, lab in zip(members, labels, strict=True)]
+        return members[np.asarray(ok, dtype=bool)]
 
 
 def choose_instances(
@@ -588,6 +640,15 @@ def ground_in_context(
     that task and step texts name; without it rooms are ignored.
     """
     candidates = candidate_rows(index, bu, similarities, config.global_candidates)
+    banks: list = [wordbank] if wordbank is not None else []
+
+    def the_bank():  # the word bank, built at most once, and only when a rule needs it
+        if not banks:
+            from ashita.hierarchy.wordbank import WordBank
+
+            banks.append(WordBank.build(encoder))
+        return banks[0]
+
     anchors: dict[RoomMention, np.ndarray] = {}
     trees: dict = {}  # room -> k-d tree of its anchors, built on first use
     rooms_of_items: dict[int, tuple[RoomMention, float]] = {}
@@ -597,10 +658,7 @@ def ground_in_context(
         if not config.room_ranks:
             rooms_of_items = {j: (RoomMention(m.kind), w) for j, (m, w) in rooms_of_items.items()}
         if rooms_of_items:
-            from ashita.hierarchy.wordbank import WordBank
-
-            bank = wordbank if wordbank is not None else WordBank.build(encoder)
-            labels = list(bank.nearest_labels(prims.features))
+            labels = list(the_bank().nearest_labels(prims.features))
             mentions = {room for room, _ in rooms_of_items.values()}
             cells = (
                 room_cells(prims, labels, rooms)
@@ -613,6 +671,7 @@ def ground_in_context(
                 anchors[mention] = prims.centers[
                     room_anchor_rows(prims, labels, rooms, mention, cells)
                 ]
+    parts = PartKinds(prims, the_bank()) if config.part_kinds and encoder is not None else None
     scale = 2 * config.sigma**2
     names = [name_key(n) for n in index.item_names]
     null = index.is_null_item()
@@ -628,7 +687,9 @@ def ground_in_context(
         items = [j for j in np.flatnonzero(index.item_task == task) if not null[j]]
         options, unary, positions, groups = [], [], [], []
         for j in items:
-            found = instances(candidates[names[j]], prims, similarities[:, j], config)
+            found = instances(
+                candidates[names[j]], prims, similarities[:, j], config, parts, names[j]
+            )
             if not found:
                 continue
             sims = np.asarray([inst.similarity for inst in found])
