@@ -81,12 +81,14 @@ class ContextConfig:
     landmark_floor: float = 0.9
     """Landmark candidates: primitives at least this fraction as similar to the landmark's name as
     the most similar primitive of the scene."""
-    part_kinds: bool = True
+    part_kinds: bool = False
     """The parts of one instance share its kind: when the instance's most similar primitive is
     named (by the word bank) as the item's kind, a touching primitive named as another kind (the
     stand under a tv, which "tv" matches at 0.78) is a neighbour, not a part, and leaves the
-    instance, whose position then stays on the object. Needs the scene's text encoder; off: every
-    touching candidate is a part (the rule before)."""
+    instance, whose position then stays on the object. Needs the scene's text encoder. Off by
+    default: it raises dev gt grounding by 1.5 points but the shipped step model, a logistic, no
+    longer fits the result (held-out gt step ECE 0.020 -> 0.038, docs/context-grounding.md); off,
+    every touching candidate is a part."""
 
     def __post_init__(self) -> None:
         checks.positive("sigma", self.sigma, checks.MAX_METRES)
