@@ -33,8 +33,7 @@ from ashita.backends.llm.knowledge import (
     default_knowledge_paths,
     load_knowledge,
 )
-from ashita.eval.cases import SuiteConfig, build_suite
-from ashita.eval.world import Setting
+from suite_texts import benchmark_texts, full_suites
 
 COSINE = 0.95
 DICE = 0.8
@@ -72,20 +71,6 @@ def test_content_words_and_dice_by_hand():
     one_replaced = _dice(_content("turn on the desk lamp"), _content("turn on the reading lamp"))
     assert one_replaced == 2 * 2 / 6 < DICE
     assert _normal("  Boil the water!  ") == "boil the water"
-
-
-def full_suites():
-    """The full reported (seed 0) and dev (seed 1) suites, one setting: tasks do not depend on it.
-    Both must stay out of the knowledge: the dev suite is what the reasoner is tuned on."""
-    config = SuiteConfig(settings=(Setting.GT,))
-    return [c for seed in (0, 1) for c in build_suite(quick=False, seed=seed, config=config)]
-
-
-def benchmark_texts() -> list[str]:
-    cases = full_suites()
-    texts = {t.text for c in cases for t in c.tasks}
-    texts |= {s.text for c in cases for t in c.tasks for s in t.steps}
-    return sorted(texts)
 
 
 @pytest.mark.parametrize("file", KNOWLEDGE_FILES)

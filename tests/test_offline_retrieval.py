@@ -15,6 +15,7 @@ from ashita.backends.llm.offline import OfflineReasoner
 from ashita.backends.llm.questions import build_query, initial_hierarchy
 from ashita.eval.cases import SuiteConfig, build_suite
 from ashita.eval.world import Setting
+from suite_texts import benchmark_texts
 
 _SPEC = importlib.util.spec_from_file_location(
     "offline_retrieval", Path(__file__).parents[1] / "benchmarks" / "offline_retrieval.py"
@@ -48,14 +49,7 @@ def test_held_apart_phrasings_are_neither_knowledge_nor_benchmark():
 
 
 def test_explicit_instructions_are_no_benchmark_text():
-    config = SuiteConfig(settings=(Setting.GT,))
-    bench = {
-        _normal(text)
-        for seed in (0, 1)  # the reported suite and the dev suite
-        for case in build_suite(quick=False, seed=seed, config=config)
-        for task in case.tasks
-        for text in (task.text, *(step.text for step in task.steps))
-    }
+    bench = {_normal(text) for text in benchmark_texts()}  # the reported and the dev suite
     cases = (*instructions.INSTRUCTIONS, *instructions.HELD_APART)
     assert len(cases) == 45 and len(bench) > 100
     assert [text for text, *_ in cases if _normal(text) in bench] == []

@@ -13,8 +13,7 @@ import pytest
 
 from ashita.backends.llm.knowledge import load_knowledge
 from ashita.backends.llm.offline import OfflineReasoner
-from ashita.eval.cases import SuiteConfig, build_suite
-from ashita.eval.world import Setting
+from suite_texts import benchmark_texts
 
 _SPEC = importlib.util.spec_from_file_location(
     "published_tasks", Path(__file__).parents[1] / "benchmarks" / "published_tasks.py"
@@ -33,14 +32,7 @@ def reasoner():
 
 
 def test_published_style_tasks_are_no_benchmark_text():
-    config = SuiteConfig(settings=(Setting.GT,))
-    bench = {
-        _normal(text)
-        for seed in (0, 1)  # the reported suite and the dev suite
-        for case in build_suite(quick=False, seed=seed, config=config)
-        for task in case.tasks
-        for text in (task.text, *(step.text for step in task.steps))
-    }
+    bench = {_normal(text) for text in benchmark_texts()}  # the reported and the dev suite
     cases = (*published.DEV, *published.HELD_APART)
     assert len(published.DEV) == len(published.HELD_APART) == 32 and len(bench) > 100
     texts = [_normal(text) for text, *_ in cases]
