@@ -227,12 +227,10 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     suite = getattr(args, "suite", "standard")
     houses = getattr(args, "houses", None)
-    if houses is not None and (houses < 1 or suite != "standard"):
-        raise AshitaError(
-            f"--houses must be at least 1, got {houses}"
-            if houses < 1
-            else "--houses sizes the standard suite; drop it or --suite"
-        )
+    if houses is not None and houses < 1:
+        raise AshitaError(f"--houses must be at least 1, got {houses}")
+    if houses is not None and suite != "standard":
+        raise AshitaError("--houses sizes the standard suite; drop it or --suite")
     if suite == "standard":
         config = SuiteConfig()
         if houses is not None:
