@@ -5,7 +5,13 @@ from __future__ import annotations
 import numpy as np
 
 from ashita.data import Item, PrimitiveSet, Subtask, Task, TaskHierarchy
-from ashita.hierarchy.context import ContextConfig, choose_instances, load_rooms, mentioned_room
+from ashita.hierarchy.context import (
+    ContextConfig,
+    choice_posteriors,
+    choose_instances,
+    load_rooms,
+    mentioned_room,
+)
 from ashita.hierarchy.scene_update import (
     GroundingStrategy,
     SceneUpdateConfig,
@@ -163,15 +169,22 @@ def test_touching_pairs_is_the_dense_box_overlap():
         np.testing.assert_array_equal(touching_pairs(lo, hi).toarray(), dense)
 
 
-def _choose_one_centre_at_a_time(unary, positions, config, groups):
-    """The exhaustive centre search as first written: one best_given call per centre."""
+def _choose_one_centre_at_a_time(unary, positions, config, groups, rooms=None):
+    """The exhaustive centre search as first written: one best_given call per centre (with
+    `rooms`, an instance outside the room of the centre's candidate pays `room_coherence`)."""
     scale = 2 * config.sigma**2
+    centre_rooms = [-1] * sum(len(p) for p in positions) if rooms is None else np.concatenate(rooms)
 
-    def best_given(centre):
+    def best_given(centre, room=-1):
         scores = [
             u - np.minimum(np.sum((pos - centre) ** 2, axis=1) / scale, config.cap)
             for u, pos in zip(unary, positions, strict=True)
         ]
+        if rooms is not None and room >= 0:
+            scores = [
+                s - config.room_coherence * ((r >= 0) & (r != room))
+                for s, r in zip(scores, rooms, strict=True)
+            ]
         picks = [int(np.argmax(score)) for score in scores]
         if config.distinct_twins:
             taken: dict[int, set[int]] = {}
@@ -184,14 +197,15 @@ def _choose_one_centre_at_a_time(unary, positions, config, groups):
         return picks, float(sum(score[k] for score, k in zip(scores, picks, strict=True)))
 
     centres = np.concatenate(positions, axis=0)
-    best_picks, best_total = best_given(centres[0])
-    for centre in centres[1:]:
-        picks, total = best_given(centre)
+    best_picks, best_total = best_given(centres[0], int(centre_rooms[0]))
+    best_room = int(centre_rooms[0])
+    for centre, room in zip(centres[1:], centre_rooms[1:], strict=True):
+        picks, total = best_given(centre, int(room))
         if total > best_total + 1e-12:
-            best_picks, best_total = picks, total
+            best_picks, best_total, best_room = picks, total, int(room)
     for _ in range(config.refine_steps):
         centre = np.mean([positions[i][k] for i, k in enumerate(best_picks)], axis=0)
-        picks, total = best_given(centre)
+        picks, total = best_given(centre, best_room)
         if total <= best_total + 1e-12:
             break
         best_picks, best_total = picks, total
@@ -212,9 +226,54 @@ def test_vectorised_centre_search_equals_one_centre_at_a_time():
             pos = positions[j] if j < i else rng.uniform(0, 20, size=(int(size), 3))
             positions.append(pos)
             unary.append(np.log(rng.dirichlet(np.ones(pos.shape[0]))))
-        config = ContextConfig(distinct_twins=bool(trial % 3))
-        expected = _choose_one_centre_at_a_time(unary, positions, config, groups)
-        assert choose_instances(unary, positions, config, groups) == expected
+        config = ContextConfig(distinct_twins=bool(trial % 3), room_coherence=float(trial % 4))
+        # Rooms (-1: none) on every other trial; twins share their instances' rooms too.
+        rooms = None
+        if trial % 2:
+            rooms = [rng.integers(-1, 3, size=p.shape[0]) for p in positions]
+            for i in range(n_items):
+                rooms[i] = rooms[first[groups[i]]]
+        expected = _choose_one_centre_at_a_time(
+            unary, positions, config, groups, rooms if config.room_coherence > 0 else None
+        )
+        assert choose_instances(unary, positions, config, groups, rooms) == expected
+
+
+def test_an_instance_in_another_room_pays_room_coherence():
+    # The coffee machine (one instance, room 0) and two cups: one 1.4 m away behind a wall (room
+    # 1), one 1.6 m away in the machine's room. Plain distance takes the nearer cup; with the
+    # room term the cup of the machine's room wins; an instance in no known room pays nothing.
+    unary = [np.array([0.0]), np.log(np.array([0.5, 0.5]))]
+    positions = [np.zeros((1, 3)), np.array([[1.4, 0, 0], [0, 1.6, 0]])]
+    rooms = [np.array([0]), np.array([1, 0])]
+    off = ContextConfig(room_coherence=0.0)
+    assert choose_instances(unary, positions, off, rooms=rooms)[0] == [0, 0]
+    on = ContextConfig(room_coherence=2.0)
+    assert choose_instances(unary, positions, on, rooms=rooms)[0] == [0, 1]
+    unknown = [np.array([0]), np.array([-1, 0])]
+    assert choose_instances(unary, positions, on, rooms=unknown)[0] == [0, 0]
+    # The posterior of the pick counts the term too: the far-room cup is the unlikely one.
+    post = choice_posteriors(unary, positions, [0, 1], on, rooms)
+    assert post[1] > choice_posteriors(unary, positions, [0, 1], off, rooms)[1] > 0.0
+
+
+def test_relational_choice_pays_room_coherence_alike():
+    from ashita.hierarchy.relational import ItemSlot, choose_with_relations
+
+    def slots(rooms):
+        boxes = [np.zeros((1, 3)), np.array([[1.4, 0, 0], [0, 1.6, 0]])]
+        unary = [np.array([0.0]), np.log(np.array([0.5, 0.5]))]
+        return [
+            ItemSlot(step=k, name=name, unary=u, positions=b, mins=b - 0.1, maxs=b + 0.1, rooms=r)
+            for k, (name, u, b, r) in enumerate(
+                zip(("coffee machine", "cup"), unary, boxes, rooms, strict=True)
+            )
+        ]
+
+    rooms = [np.array([0]), np.array([1, 0])]
+    assert choose_with_relations(slots(rooms), 1.0, 4.5, 5)[0] == [0, 0]
+    assert choose_with_relations(slots(rooms), 1.0, 4.5, 5, room_coherence=2.0)[0] == [0, 1]
+    assert choose_with_relations(slots([None, None]), 1.0, 4.5, 5, room_coherence=2.0)[0] == [0, 0]
 
 
 def test_a_touching_neighbour_of_another_kind_is_no_part(encoder):
@@ -252,3 +311,47 @@ def test_a_touching_neighbour_of_another_kind_is_no_part(encoder):
     assert parts.keep(np.array([0, 1]), 0, "television").tolist() == [0]  # a synonym
     assert parts.keep(np.array([0, 1]), 1, "tv").tolist() == [0, 1]  # the lead says "tv stand"
     assert parts.labels == {0: "television", 1: "tv stand"}  # word-bank names, each asked once
+
+
+def test_the_task_takes_the_cup_of_the_machines_room(encoder):
+    # A kitchen (stove) and a dining room (dining table), no floors: rooms come from the
+    # furniture. The dining-room cup is nearer the coffee machine (1.4 m) than the kitchen cup
+    # (1.6 m); only the room term says the task is done in the kitchen.
+    rows = [
+        ("stove", (0.0, 0.0, 0.45), (0.6, 0.6, 0.9)),
+        ("coffee machine", (0.5, 0.0, 1.0), (0.3, 0.3, 0.4)),
+        ("cup", (1.9, 0.0, 0.8), (0.08, 0.08, 0.1)),
+        ("dining table", (3.0, 0.0, 0.38), (1.6, 0.9, 0.76)),
+        ("cup", (0.5, 1.6, 1.0), (0.08, 0.08, 0.1)),
+    ]
+    labels = [r[0] for r in rows]
+    prims = PrimitiveSet(
+        ids=np.arange(len(rows), dtype=np.int64),
+        centers=np.asarray([r[1] for r in rows], dtype=np.float64),
+        extents=np.asarray([r[2] for r in rows], dtype=np.float64),
+        features=encoder.encode(labels).astype(np.float32),
+        encoder=encoder.spec,
+        labels=tuple(labels),
+    )
+    coffee = TaskHierarchy(
+        tasks=(
+            Task(
+                "coffee",
+                "make a coffee",
+                (
+                    Subtask("coffee.s0", "brew it", (Item("coffee.s0.i0", "coffee machine"),)),
+                    Subtask("coffee.s1", "pour it out", (Item("coffee.s1.i0", "cup"),)),
+                ),
+            ),
+        )
+    )
+
+    def cup_row(room_coherence: float) -> int:
+        context = ContextConfig(room_coherence=room_coherence)
+        config = SceneUpdateConfig(grounding=GroundingStrategy.CONTEXT, context=context)
+        result = scene_hierarchy_update(prims, coffee, encoder, config)
+        (row,) = {prims.index_of()[p] for p in result.groundings["coffee.s1.i0"].primitives}
+        return int(row)
+
+    assert cup_row(0.0) == 2
+    assert cup_row(ContextConfig().room_coherence) == 4

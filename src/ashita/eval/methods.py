@@ -263,7 +263,9 @@ def _register_relational() -> None:
     from ashita.hierarchy.context import ContextConfig
 
     previous = SceneUpdateConfig(
-        context=ContextConfig(coreference=False, relations=False, distinct_twins=True)
+        context=ContextConfig(
+            coreference=False, relations=False, distinct_twins=True, room_coherence=0.0
+        )
     )
     register_pipeline_variant(
         "ashita-context-v1",

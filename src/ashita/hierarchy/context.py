@@ -81,6 +81,12 @@ class ContextConfig:
     landmark_floor: float = 0.9
     """Landmark candidates: primitives at least this fraction as similar to the landmark's name as
     the most similar primitive of the scene."""
+    room_coherence: float = 2.0
+    """Nats an item pays for an instance in another room than its task centre's (rooms from the
+    map's floor segments or furniture, `room_cells`; the centre's room: that of the candidate at
+    the centre): a task is mostly done in one room, and a wall is no gap the spatial term sees
+    (the cup 1.4 m from the coffee machine but behind the dining-room wall). Needs the scene's
+    text encoder; 0 turns it off (the `ashita-context-v1` row). Measured: docs/context-grounding.md."""
     part_kinds: bool = False
     """The parts of one instance share its kind: when the instance's most similar primitive is
     named (by the word bank) as the item's kind, a touching primitive named as another kind (the
@@ -102,6 +108,7 @@ class ContextConfig:
         checks.integer("refine_steps", self.refine_steps, 0, 10_000)
         checks.finite("relation_weight", self.relation_weight, 0.0, 1e6)
         checks.unit_interval("landmark_floor", self.landmark_floor)
+        checks.finite("room_coherence", self.room_coherence, 0.0, 1e6)
 
 
 def _anchor_tree(marks: np.ndarray):
@@ -480,21 +487,31 @@ def choose_instances(
     positions: list[np.ndarray],
     config: ContextConfig,
     groups: list[int] | None = None,
+    rooms: list[np.ndarray] | None = None,
 ) -> tuple[list[int], float]:
     """Per item the chosen instance index maximising unary - rho(distance to a shared centre).
 
     unary[i]: (K_i,) log-probabilities of item i's instances; positions[i]: (K_i, 3).
     groups[i]: items with equal group share candidates; with `distinct_twins` they take different
-    instances (best-scoring item first) while instances remain.
+    instances (best-scoring item first) while instances remain. rooms[i]: (K_i,) room of each
+    instance (`instance_rooms`, -1 none): with `room_coherence`, an instance outside the room of
+    the centre (that of the candidate at it) pays that many nats.
     """
     scale = 2 * config.sigma**2
     groups = list(range(len(unary))) if groups is None else groups
+    if config.room_coherence <= 0:
+        rooms = None
 
-    def best_given(centre: np.ndarray) -> tuple[list[int], float]:
+    def best_given(centre: np.ndarray, room: int) -> tuple[list[int], float]:
         scores = [
             u - np.minimum(np.sum((pos - centre) ** 2, axis=1) / scale, config.cap)
             for u, pos in zip(unary, positions, strict=True)
         ]
+        if rooms is not None and room >= 0:
+            scores = [
+                score - config.room_coherence * ((r >= 0) & (r != room))
+                for score, r in zip(scores, rooms, strict=True)
+            ]
         picks = [int(np.argmax(score)) for score in scores]
         if config.distinct_twins:
             taken: dict[int, set[int]] = {}
@@ -507,16 +524,23 @@ def choose_instances(
         return picks, float(sum(score[k] for score, k in zip(scores, picks, strict=True)))
 
     centres = np.concatenate(positions, axis=0)
+    centre_rooms = None if rooms is None else np.concatenate(rooms)
     best_picks: list[int] | None = None
     best_total = -np.inf
-    for block_picks, totals in _scan_centres(unary, positions, config, groups, centres):
+    best_room = -1
+    start = 0
+    for block_picks, totals in _scan_centres(
+        unary, positions, config, groups, centres, rooms, centre_rooms
+    ):
         for c, total in enumerate(totals.tolist()):
             if best_picks is None or total > best_total + 1e-12:
                 best_picks, best_total = block_picks[:, c].tolist(), total
+                best_room = -1 if centre_rooms is None else int(centre_rooms[start + c])
+        start += totals.shape[0]
     assert best_picks is not None  # every item has at least one instance, so one centre
     for _ in range(config.refine_steps):
         centre = np.mean([positions[i][k] for i, k in enumerate(best_picks)], axis=0)
-        picks, total = best_given(centre)
+        picks, total = best_given(centre, best_room)
         if total <= best_total + 1e-12:
             break
         best_picks, best_total = picks, total
@@ -533,8 +557,11 @@ def _scan_centres(
     config: ContextConfig,
     groups: list[int],
     centres: np.ndarray,
+    rooms: list[np.ndarray] | None = None,
+    centre_rooms: np.ndarray | None = None,
 ):
-    """`choose_instances`'s best_given for every centre, vectorised over blocks of centres.
+    """`choose_instances`'s best_given for every centre, vectorised over blocks of centres
+    (`rooms`, `centre_rooms`: the instances' and the centres' rooms, for `room_coherence`).
 
     Yields per block of centres (picks (items, centres), totals (centres,)), each centre's equal
     to best_given's (the same floating-point operations in the same order): with
@@ -554,7 +581,12 @@ def _scan_centres(
         scores, picks = [], np.empty((len(unary), n_block), dtype=np.int64)
         for i, (u, pos) in enumerate(zip(unary, positions, strict=True)):
             squared = np.sum((pos[None, :, :] - block[:, None, :]) ** 2, axis=2)
-            scores.append(u[None, :] - np.minimum(squared / scale, config.cap))
+            score = u[None, :] - np.minimum(squared / scale, config.cap)
+            if rooms is not None and centre_rooms is not None:
+                here = centre_rooms[start : start + _CENTRE_BLOCK][:, None]
+                other = (rooms[i][None, :] >= 0) & (rooms[i][None, :] != here) & (here >= 0)
+                score = score - config.room_coherence * other
+            scores.append(score)
             picks[i] = np.argmax(scores[i], axis=1)
         for group in twins:
             # Rank of the group's items per centre: by best score, descending, lower index first.
@@ -579,14 +611,26 @@ def _scan_centres(
 
 
 def choice_posteriors(
-    unary: list[np.ndarray], positions: list[np.ndarray], picks: list[int], config: ContextConfig
+    unary: list[np.ndarray],
+    positions: list[np.ndarray],
+    picks: list[int],
+    config: ContextConfig,
+    rooms: list[np.ndarray] | None = None,
 ) -> list[float]:
-    """Per item, the probability of its pick among its instances given the task centre of the picks."""
+    """Per item, the probability of its pick among its instances given the task centre of the
+    picks (and, with `rooms` and `room_coherence`, the room most of the picks lie in)."""
     centre = np.mean([positions[i][k] for i, k in enumerate(picks)], axis=0)
     scale = 2 * config.sigma**2
+    room = -1
+    if rooms is not None and config.room_coherence > 0:
+        picked = np.asarray([r[k] for r, k in zip(rooms, picks, strict=True)])
+        picked = picked[picked >= 0]
+        room = int(np.argmax(np.bincount(picked))) if picked.size else -1
     out = []
-    for u, pos, k in zip(unary, positions, picks, strict=True):
+    for i, (u, pos, k) in enumerate(zip(unary, positions, picks, strict=True)):
         score = u - np.minimum(np.sum((pos - centre) ** 2, axis=1) / scale, config.cap)
+        if rooms is not None and room >= 0:
+            score = score - config.room_coherence * ((rooms[i] >= 0) & (rooms[i] != room))
         score = np.exp(score - score.max())
         out.append(float(score[k] / score.sum()))
     return out
@@ -654,19 +698,33 @@ def ground_in_context(
     anchors: dict[RoomMention, np.ndarray] = {}
     trees: dict = {}  # room -> k-d tree of its anchors, built on first use
     rooms_of_items: dict[int, tuple[RoomMention, float]] = {}
+    found_labels: list[list[str]] = []
+    found_cells: list[list[RoomCell]] = []
+
+    def the_labels() -> list[str]:  # word-bank name of every primitive, made at most once
+        if not found_labels:
+            found_labels.append(list(the_bank().nearest_labels(prims.features)))
+        return found_labels[0]
+
+    def the_cells() -> list[RoomCell]:
+        if not found_cells:
+            found_cells.append(room_cells(prims, the_labels(), load_rooms()))
+        return found_cells[0]
+
+    cell_of_row: np.ndarray | None = None
+    if config.room_coherence > 0 and encoder is not None:
+        cell_of_row = np.full(len(prims), -1, dtype=np.int64)
+        for c, cell in enumerate(the_cells()):
+            cell_of_row[cell.rows] = c
     if config.room_anchors and encoder is not None:
         rooms = load_rooms()
         rooms_of_items = item_rooms(index, rooms, config.step_room_weight)
         if not config.room_ranks:
             rooms_of_items = {j: (RoomMention(m.kind), w) for j, (m, w) in rooms_of_items.items()}
         if rooms_of_items:
-            labels = list(the_bank().nearest_labels(prims.features))
+            labels = the_labels()
             mentions = {room for room, _ in rooms_of_items.values()}
-            cells = (
-                room_cells(prims, labels, rooms)
-                if any(m.rank is not None for m in mentions)
-                else []
-            )
+            cells = the_cells() if any(m.rank is not None for m in mentions) else []
             for mention in sorted(
                 mentions, key=lambda m: (m.kind, -2 if m.rank is None else m.rank)
             ):
@@ -713,12 +771,22 @@ def ground_in_context(
         if not options:
             continue
         if config.coreference or config.relations:
+            in_rooms = (
+                None
+                if cell_of_row is None
+                else [instance_rooms(found, cell_of_row) for _, found, _ in options]
+            )
             picks, posteriors = relational_choice(
-                options, unary, positions, prims, index, references, landmarks, config
+                options, unary, positions, prims, index, references, landmarks, config, in_rooms
             )
         else:
-            picks, _ = choose_instances(unary, positions, config, groups)
-            posteriors = choice_posteriors(unary, positions, picks, config)
+            in_rooms = (
+                None
+                if cell_of_row is None
+                else [instance_rooms(found, cell_of_row) for _, found, _ in options]
+            )
+            picks, _ = choose_instances(unary, positions, config, groups, in_rooms)
+            posteriors = choice_posteriors(unary, positions, picks, config, in_rooms)
         for (j, found, _), k, posterior in zip(options, picks, posteriors, strict=True):
             rows[index.item_ids[j]] = found[k].rows
             belief = float(relevance[list(found[k].rows), j].max())
@@ -801,8 +869,23 @@ class LandmarkFinder:
         return mins, maxs, log_p
 
 
-def relational_choice(options, unary, positions, prims, index, references, landmarks, config):
-    """Picks and posteriors of one task's items with coreference and relations (`relational`)."""
+def instance_rooms(found: list[Instance], cell_of_row: np.ndarray) -> np.ndarray:
+    """(K,) the room cell most of each instance's primitives lie in (lowest index on a tie), -1
+    when none lies in one."""
+    out = np.full(len(found), -1, dtype=np.int64)
+    for k, inst in enumerate(found):
+        cells = cell_of_row[list(inst.rows)]
+        cells = cells[cells >= 0]
+        if cells.size:
+            out[k] = int(np.argmax(np.bincount(cells)))
+    return out
+
+
+def relational_choice(
+    options, unary, positions, prims, index, references, landmarks, config, in_rooms=None
+):
+    """Picks and posteriors of one task's items with coreference and relations (`relational`);
+    `in_rooms`: per option its instances' rooms (`instance_rooms`), or None."""
     from ashita.hierarchy.relational import (
         ItemSlot,
         choose_with_relations,
@@ -828,6 +911,7 @@ def relational_choice(options, unary, positions, prims, index, references, landm
             maxs=maxs,
             reference=ref,
             is_head=is_head_item(index.item_names[j], ref),
+            rooms=None if in_rooms is None else in_rooms[len(slots)],
         )
         if not config.coreference:
             slot.reference = None if ref is None else replace(ref, other=False)
@@ -844,6 +928,7 @@ def relational_choice(options, unary, positions, prims, index, references, landm
         coreference=config.coreference,
         distinct_twins=config.distinct_twins,
         weight=config.relation_weight,
+        room_coherence=config.room_coherence,
     )
 
 

@@ -52,6 +52,9 @@ class ItemSlot:
     """(K,) log-degree of the step's relations to landmarks that need no viewer."""
     viewed: list = field(default_factory=list)
     """(kind, landmark boxes and log-probabilities) of relations that need a viewer."""
+    rooms: np.ndarray | None = None
+    """(K,) index of the room (`context.room_cells`) each instance lies in, -1 for none; None:
+    rooms unknown (no room-coherence term)."""
 
 
 @dataclass(frozen=True)
@@ -123,8 +126,13 @@ def choose_with_relations(
     coreference: bool = True,
     distinct_twins: bool = True,
     weight: float = 1.0,
+    room_coherence: float = 0.0,
 ) -> tuple[list[int], list[float]]:
-    """Per slot the chosen instance and its posterior among its chain's instances."""
+    """Per slot the chosen instance and its posterior among its chain's instances.
+
+    `room_coherence` (nats): with the slots' `rooms` known, an instance in another room than the
+    task centre's pays this (the centre's room: that of the candidate instance at the centre;
+    an instance or centre in no known room pays nothing)."""
     scale = 2 * sigma**2
     chains, must, should = build_chains(slots, coreference, distinct_twins)
     order = sorted(range(len(chains)), key=lambda c: (slots[chains[c][0]].step, c))
@@ -134,12 +142,14 @@ def choose_with_relations(
             step_slot.setdefault(slot.step, i)
     chain_of = {i: c for c, members in enumerate(chains) for i in members}
 
-    def chain_scores(c: int, centre: np.ndarray, picks: dict[int, int]) -> np.ndarray:
+    def chain_scores(c: int, centre: np.ndarray, picks: dict[int, int], room: int) -> np.ndarray:
         total = 0.0
         for i in chains[c]:
             s = slots[i]
             d2 = np.sum((s.positions - centre) ** 2, axis=1)
             score = s.unary - np.minimum(d2 / scale, cap)
+            if room_coherence > 0 and room >= 0 and s.rooms is not None:
+                score = score - room_coherence * ((s.rooms >= 0) & (s.rooms != room))
             if s.relation_term is not None:
                 score = score + weight * s.relation_term
             ref = s.reference
@@ -158,12 +168,14 @@ def choose_with_relations(
             total = total + score
         return np.asarray(total, dtype=np.float64)
 
-    def best_given(centre: np.ndarray) -> tuple[dict[int, int], float, dict[int, np.ndarray]]:
+    def best_given(
+        centre: np.ndarray, room: int = -1
+    ) -> tuple[dict[int, int], float, dict[int, np.ndarray]]:
         picks: dict[int, int] = {}
         scores: dict[int, np.ndarray] = {}
         total = 0.0
         for c in order:
-            score = chain_scores(c, centre, picks)
+            score = chain_scores(c, centre, picks, room)
             masked = score.copy()
             banned = {picks[o] for o in must[c] if o in picks}
             if banned and len(banned) < len(score):
@@ -178,16 +190,20 @@ def choose_with_relations(
         return picks, total, scores
 
     centres = np.concatenate([s.positions for s in slots], axis=0)
-    best = best_given(centres[0])
-    for centre in centres[1:]:
-        cand = best_given(centre)
+    centre_rooms = np.concatenate(
+        [np.full(len(s.positions), -1) if s.rooms is None else s.rooms for s in slots]
+    )
+    best = best_given(centres[0], int(centre_rooms[0]))
+    best_room = int(centre_rooms[0])
+    for centre, room in zip(centres[1:], centre_rooms[1:].tolist(), strict=True):
+        cand = best_given(centre, room)
         if cand[1] > best[1] + 1e-12:
-            best = cand
+            best, best_room = cand, room
     for _ in range(refine_steps):
         centre = np.mean(
             [slots[i].positions[best[0][chain_of[i]]] for i in range(len(slots))], axis=0
         )
-        cand = best_given(centre)
+        cand = best_given(centre, best_room)
         if cand[1] <= best[1] + 1e-12:
             break
         best = cand
