@@ -75,6 +75,20 @@ def test_scene_names_and_absent_targets(reasoner):
     assert reasoner.initial_steps("make a coffee")[0]["items"]
 
 
+def test_a_scene_name_of_the_kind_itself_before_a_sibling(reasoner):
+    # "bedside lamp" is known by its head noun only: the scene's plain "lamp" stands for it, not
+    # the "ceiling lamp" listed first (a sibling); with no plain one, no sibling stands in.
+    scene = ["ceiling lamp", "lamp", "bath mat", "toothbrush", "coffee table"]
+    assert reasoner.scene_name("bedside lamp", scene) == "lamp"
+    assert reasoner.scene_name("desk lamp", scene) == "lamp"
+    assert reasoner.scene_name("bedside lamp", ["ceiling lamp"]) is None
+    assert reasoner.scene_name("toilet brush", scene) is None
+    assert reasoner.scene_name("exercise mat", scene) is None
+    # A kind the tables know by its whole name still takes a kind of it.
+    assert reasoner.scene_name("table", scene) == "coffee table"
+    assert reasoner.scene_name("mug", ["cup"]) == "cup"
+
+
 def test_a_clause_that_names_an_activity_fits_whatever_the_other_clause(reasoner):
     from ashita.backends.llm.offline import OfflineConfig, _clauses
 

@@ -54,7 +54,7 @@ from ashita.text.vocab import content_words as _content
 from ashita.text.vocab import stem as _stem
 from ashita.text.vocab import stemmed_words as _words
 
-OFFLINE_REVISION = 8
+OFFLINE_REVISION = 9
 """Revision of the reasoner's answering code, part of its answers' cache name: bump it whenever
 the default answers change without the knowledge changing (a rule, a default setting), so that a
 cached answer of the earlier code is never served as the new one's."""
@@ -758,10 +758,10 @@ class OfflineReasoner:
 
     def scene_name(self, item: str, scene: Sequence[str]) -> str | None:
         """The scene's name for what `item` denotes: the same name, else a name of the same kind
-        (`ashita.text.kinds`: exact kind, then kind through the head noun, then a kind of it: a
-        "coffee table" for "table", never a broader name: not "furniture" for "sofa"), else, when
-        the kinds cannot tell, a name whose embedding is close; None when the scene holds nothing
-        of its kind."""
+        (`ashita.text.kinds`: the kind's own name; for an item the tables know by its whole name
+        also a name of its kind through the head noun, then a kind of it: a "coffee table" for
+        "table"; never a broader name: not "furniture" for "sofa"), else, when the kinds cannot
+        tell, a name whose embedding is close; None when the scene holds nothing of its kind."""
         from ashita.text.kinds import exact_kind_of, is_a, kind_of
 
         key = _readable(item).lower()
@@ -769,17 +769,22 @@ class OfflineReasoner:
         if key in by_key:
             return by_key[key]
         exact, mine = exact_kind_of(key), kind_of(key)
-        if exact is not None:
-            for name in scene:
-                if exact_kind_of(name) == exact:
-                    return name
         if mine is not None:
+            # The plain name of the kind first ("lamp" for "bedside lamp", not "ceiling lamp").
             for name in scene:
-                if kind_of(name) == mine:
+                if exact_kind_of(name) == mine:
                     return name
-            for name in scene:
-                if is_a(name, mine):
-                    return name
+            if exact is not None:
+                # Of a kind the tables know by the whole name: a name of that kind through its
+                # head noun, then a kind of it (a "coffee table" for "table"). An item known only
+                # by its head noun takes neither: a bedside lamp is no ceiling lamp, a toilet
+                # brush no toothbrush, an exercise mat no bath mat.
+                for name in scene:
+                    if kind_of(name) == mine:
+                        return name
+                for name in scene:
+                    if is_a(name, mine):
+                        return name
         unknown = [k for k, n in enumerate(scene) if mine is None or kind_of(n) is None]
         if not unknown:
             return None
