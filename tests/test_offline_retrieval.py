@@ -89,6 +89,16 @@ def test_a_scene_name_of_the_kind_itself_before_a_sibling(reasoner):
     assert reasoner.scene_name("mug", ["cup"]) == "cup"
 
 
+def test_a_part_the_map_lacks_is_acted_on_through_its_whole(reasoner):
+    # "turn on the tap at the sink": a map without a tap holds it in the sink's object.
+    scene = ["sink", "soap", "towel"]
+    targets = [s["items"][0] for s in reasoner.initial_steps("wash your hands", scene)]
+    assert targets[0] == "sink" and "tap" not in targets
+    # A map that shows the tap acts on the tap itself.
+    with_tap = [s["items"][0] for s in reasoner.initial_steps("wash your hands", [*scene, "tap"])]
+    assert with_tap[0] == "tap"
+
+
 def test_a_clause_that_names_an_activity_fits_whatever_the_other_clause(reasoner):
     from ashita.backends.llm.offline import OfflineConfig, _clauses
 

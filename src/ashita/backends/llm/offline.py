@@ -54,7 +54,7 @@ from ashita.text.vocab import content_words as _content
 from ashita.text.vocab import stem as _stem
 from ashita.text.vocab import stemmed_words as _words
 
-OFFLINE_REVISION = 9
+OFFLINE_REVISION = 10
 """Revision of the reasoner's answering code, part of its answers' cache name: bump it whenever
 the default answers change without the knowledge changing (a rule, a default setting), so that a
 cached answer of the earlier code is never served as the new one's."""
@@ -251,6 +251,11 @@ for sharing "room" (room names themselves stay: "clean the bathroom")."""
 
 _ROOM_PHRASES = tuple(sorted((tuple(r.split()) for r in ROOM_NAMES), key=lambda r: (-len(r), r)))
 """Room names as word sequences, longest first."""
+
+
+_WHOLES: dict[str, tuple[str, ...]] = {"tap": ("sink", "bathtub", "shower")}
+"""Known items that are parts of others (the knowledge's item names): a map that shows no tap
+holds it in the sink's object."""
 
 
 _LANDMARK = tuple(
@@ -1015,7 +1020,21 @@ class OfflineReasoner:
             }
         names = [self.scene_name(item, scene) for item in sub.items]
         if names[0] is None:
-            return None
+            # A part the map does not show: the step acts on the whole it belongs to, when that
+            # is one of the step's own items ("turn on the tap at the sink": the sink).
+            whole = next(
+                (
+                    k
+                    for k, (item, name) in enumerate(zip(sub.items, names, strict=True))
+                    if k and name is not None and item in _WHOLES.get(sub.items[0], ())
+                ),
+                None,
+            )
+            if whole is None:
+                return None
+            order = [whole, *(k for k in range(len(names)) if k != whole)]
+            sub = KnownSubtask(sub.description, tuple(sub.items[k] for k in order), sub.activity)
+            names = [names[k] for k in order]
         description = sub.description
         items: list[str] = []
         keep = 1 + self.config.support_items
