@@ -300,8 +300,9 @@ def test_exact_copies_agree_up_to_their_split(seed):
     """With duplicated inputs, merging keeps copy clusters exact copies with the exact split.
 
     Without merging, identical columns pick up different rounding and the split between copies
-    (a neutral direction of the update) drifts, by up to ~4e-7 here; everything that does not
-    tell copies apart agrees, and argmax among exact copies is a tie.
+    (a neutral direction of the update) drifts, by up to ~4e-7 on one machine and ~4e-6 on
+    another (OpenBLAS picks its kernels per CPU, so the rounding differs); everything that does
+    not tell copies apart agrees, and argmax among exact copies is a tie.
     """
     relevance, chain = random_problem(seed)
     relevance = np.vstack([relevance, relevance[:2]])
@@ -315,9 +316,10 @@ def test_exact_copies_agree_up_to_their_split(seed):
     assert level_m.share[0] == pytest.approx(0.5, abs=1e-15)
     for a, b in zip(merged.levels, plain.levels, strict=True):
         copies = np.eye(a.n_active)[np.maximum(a.group, 0)] * (a.group >= 0)[:, None]
-        np.testing.assert_allclose(a.p_s_given_prev @ copies, b.p_s_given_prev @ copies, atol=1e-12)
+        # Copy inputs' rows drift too without merging (up to ~1e-8 on some CPUs' kernels).
+        np.testing.assert_allclose(a.p_s_given_prev @ copies, b.p_s_given_prev @ copies, atol=1e-7)
         np.testing.assert_allclose(
-            a.p_t_given_s[a.assignment], b.p_t_given_s[b.assignment], atol=1e-6
+            a.p_t_given_s[a.assignment], b.p_t_given_s[b.assignment], atol=2e-5
         )
 
 
@@ -501,7 +503,8 @@ def test_float32_map_values_keep_the_float64_solution(monkeypatch, seed):
             assert narrow.iterations == wide.iterations
             for a, b in zip(narrow.levels, wide.levels, strict=True):
                 np.testing.assert_array_equal(a.assignment, b.assignment)
-                np.testing.assert_allclose(a.p_s, b.p_s, atol=1e-5, rtol=0)
+                # p(s) to 5e-5 (measured up to 1.3e-5 with another CPU's OpenBLAS kernels).
+                np.testing.assert_allclose(a.p_s, b.p_s, atol=5e-5, rtol=0)
             assert abs(narrow.objective[-1] - wide.objective[-1]) < 1e-4
         assert partition_agreement(composed_labels(narrow), composed_labels(wide)) >= 0.99
 
