@@ -770,21 +770,16 @@ def ground_in_context(
             groups.append(sorted(set(names)).index(names[j]))
         if not options:
             continue
+        in_rooms = (
+            None
+            if cell_of_row is None
+            else [instance_rooms(found, cell_of_row) for _, found, _ in options]
+        )
         if config.coreference or config.relations:
-            in_rooms = (
-                None
-                if cell_of_row is None
-                else [instance_rooms(found, cell_of_row) for _, found, _ in options]
-            )
             picks, posteriors = relational_choice(
                 options, unary, positions, prims, index, references, landmarks, config, in_rooms
             )
         else:
-            in_rooms = (
-                None
-                if cell_of_row is None
-                else [instance_rooms(found, cell_of_row) for _, found, _ in options]
-            )
             picks, _ = choose_instances(unary, positions, config, groups, in_rooms)
             posteriors = choice_posteriors(unary, positions, picks, config, in_rooms)
         for (j, found, _), k, posterior in zip(options, picks, posteriors, strict=True):
