@@ -1,10 +1,10 @@
 """Fit the shipped confidence calibration (`src/ashita/hierarchy/calibration.json`) on the DEV suite.
 
     python benchmarks/calibrate.py [--seed 1] [--houses 3] [--features NAMES|legacy]
-        [--task-features NAMES|legacy] [--out ...]
+        [--task-features NAMES|legacy] [--no-second-stage] [--out ...]
     python benchmarks/calibrate.py --kind [--seed 1] [--houses 24] [--out ...]
 
-(shipped: `--houses 24` for both; the default stage's `build_suite(quick=True)` houses are the
+(shipped: `--houses 96` for both; the default stage's `build_suite(quick=True)` houses are the
 full suite's, house for house, so 24 quick houses are the full dev suite's first 24)
 
 Item and task models (default stage): runs the default pipeline in grounding mode (tasks and
@@ -18,8 +18,13 @@ and the mean over `REPEATS` partitions), the held-out log-loss, and the noise fl
 suite (`noise_floor`: the ECE a perfectly calibrated predictor with the held-out confidences shows
 on 12 houses drawn from these, and this model's own). The task model is a logistic on
 `calibration.TASK_FEATURES` (the summed log step probability, the scene's clarity and their
-product: a slope and level per kind of scene), or the `--task-features` named. A file's kind models are kept when the features are the
-same, else dropped (refit `--kind`).
+product: a slope and level per kind of scene), or the `--task-features` named. Each logistic gets
+a second stage (`--no-second-stage`: none): an isotonic map of its log-odds per band of scene
+clarity (`calibration.BandedMap`), fitted to log-odds cross-fitted over house folds, so that the
+confidences follow a reliability curve a logistic cannot; the task logistic is fitted on those
+cross-fitted step probabilities. The held-out figures are printed with the second stages and,
+beside them (`..._logistic_only`), without. A file's kind models are kept when the features are
+the same, else dropped (refit `--kind`).
 
 Kind models (`--kind`): runs the bench's rows `ashita` (context grounding) and `ashita-paper`
 (paper grounding) in task-analysis mode with the calibration in `--out` on the first `--houses`
@@ -37,6 +42,7 @@ import argparse
 import sys
 from dataclasses import replace
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -50,9 +56,12 @@ from ashita.hierarchy.calibration import (
     LEGACY_FEATURES,
     LEGACY_TASK_FEATURES,
     TASK_FEATURES,
+    BandedMap,
     Calibration,
+    Logistic,
     ModePair,
     expected_calibration_error,
+    fit_isotonic,
     fit_logistic,
     house_bootstrap_ece,
     load_calibration,
@@ -140,6 +149,15 @@ ITEM_L2 = 1.0
 """L2 penalty of the item and kind models (on standardised features)."""
 TASK_L2 = 0.1
 """L2 penalty of the task model (on standardised inputs)."""
+def level_count(n: int) -> int:
+    """The fewest outcomes behind one level of a second stage's isotonic map fitted to `n`
+    outcomes (`fit_isotonic`'s `min_count`): the square root of n, the usual choice of histogram
+    bins (on the dev rows, about 50 for a band's steps and 24 for its tasks; the held-out log-loss
+    of both is within 0.002 of its best over 1, 25, 50, 75, 100 and 200)."""
+    return max(1, int(round(np.sqrt(n))))
+
+SECOND_STAGE_FOLDS = 4
+"""House folds of the cross-fitted log-odds the second stages are fitted to."""
 REPEATS = 10
 """House partitions of the repeated cross-validation (the first is the fixed one)."""
 SUITE_HOUSES = 26
@@ -156,19 +174,107 @@ def _partitions(names: list[str], folds: int, repeats: int, seed: int = 0) -> li
     return out
 
 
-def _held_out(rows, x, y, houses, t_houses, t_y, partition, task_cols):
-    """Held-out step and task probabilities of one house partition (item and task models fitted on
-    the other folds' houses; the task model on `task_cols` of `TASK_FEATURES`)."""
-    held, t_held = np.zeros(len(y)), np.zeros(len(t_y))
+def _logit(p: np.ndarray) -> np.ndarray:
+    q = np.clip(np.asarray(p, dtype=np.float64), 1e-12, 1 - 1e-12)
+    return np.log(q / (1 - q))
+
+
+def clarity_starts(clarity: np.ndarray, settings: np.ndarray) -> tuple[float, ...]:
+    """The second stage's clarity bands: 0, then the midpoints between consecutive settings' median
+    clarity (dev: gt maps at 1.0, realistic ones about 0.84, so bands from 0 and from 0.92)."""
+    medians = sorted({float(np.median(clarity[settings == s])) for s in set(settings.tolist())})
+    mids = [(a + b) / 2 for a, b in zip(medians, medians[1:], strict=False)]
+    return (0.0, *[m for m in mids if m > 0.0])
+
+
+def fit_banded(z: np.ndarray, y: np.ndarray, clarity: np.ndarray, starts) -> BandedMap:
+    """An isotonic map of log-odds `z` to outcomes `y` per clarity band (bands without rows are
+    left out; the first kept one also holds below its start)."""
+    band = np.maximum(np.searchsorted(np.asarray(starts), clarity, side="right") - 1, 0)
+    kept = [k for k in range(len(starts)) if np.any(band == k)]
+    maps = tuple(
+        fit_isotonic(z[band == k], y[band == k], min_count=level_count(int(np.sum(band == k))))
+        for k in kept
+    )
+    return BandedMap(tuple(float(starts[k]) for k in kept), maps)
+
+
+class Stages(NamedTuple):
+    """The fitted models of one mode: item and task logistics and their second stages (None:
+    the logistics alone)."""
+
+    item: Logistic
+    task: Logistic
+    item_map: BandedMap | None
+    task_map: BandedMap | None
+
+    def steps(self, x: np.ndarray, clarity: np.ndarray) -> np.ndarray:
+        p = np.array([self.item(v) for v in x])
+        if self.item_map is None:
+            return p
+        return np.array([self.item_map(q, c) for q, c in zip(p, clarity, strict=True)])
+
+    def tasks(self, t_full: np.ndarray, task_cols) -> np.ndarray:
+        p = np.array([self.task(v) for v in t_full[:, task_cols]])
+        if self.task_map is None:
+            return p
+        return np.array([self.task_map(q, c) for q, c in zip(p, t_full[:, 1], strict=True)])
+
+
+def fit_stages(
+    rows, x, y, houses, clarity, train, task_cols, starts, second_stage: bool = True
+) -> Stages:
+    """Item and task models fitted on the rows of the houses `train` (names).
+
+    The item logistic is fitted on those rows. With `second_stage`, its log-odds are cross-fitted
+    over `SECOND_STAGE_FOLDS` folds of those houses (each fold's from a logistic fitted on the
+    others) and an isotonic map per clarity band (`fit_banded`) is fitted to them. The task
+    logistic is fitted on task rows whose step probabilities are those cross-fitted ones (so the
+    task model sees steps as uncertain as unseen houses' are), and its second stage likewise."""
+    names = sorted(set(train))
+    tr = np.isin(houses, names)
+    item = fit_logistic(x[tr], y[tr], l2=ITEM_L2)
+    k = min(SECOND_STAGE_FOLDS, len(names))
+    z = _logit(np.array([item(v) for v in x]))
+    if k >= 2:
+        for f in range(k):
+            inner = np.isin(houses, names[f::k])
+            m = fit_logistic(x[tr & ~inner], y[tr & ~inner], l2=ITEM_L2)
+            z[inner] = _logit(np.array([m(v) for v in x[inner]]))
+    item_map = fit_banded(z[tr], y[tr], clarity[tr], starts) if second_stage else None
+    p = 1 / (1 + np.exp(-z))
+    if item_map is not None:
+        p = np.array([item_map(q, c) for q, c in zip(p, clarity, strict=True)])
+    t_full, t_y, t_houses, _ = _task_rows(rows, p)
+    t_tr = np.isin(t_houses, names)
+    t_x = t_full[:, task_cols]
+    task = fit_logistic(t_x[t_tr], t_y[t_tr], l2=TASK_L2)
+    task_map = None
+    if second_stage:
+        t_z = _logit(np.array([task(v) for v in t_x]))
+        if k >= 2:
+            for f in range(k):
+                inner = np.isin(t_houses, names[f::k])
+                m = fit_logistic(t_x[t_tr & ~inner], t_y[t_tr & ~inner], l2=TASK_L2)
+                t_z[inner] = _logit(np.array([m(v) for v in t_x[inner]]))
+        task_map = fit_banded(t_z[t_tr], t_y[t_tr], t_full[t_tr, 1], starts)
+    return Stages(item, task, item_map, task_map)
+
+
+def _held_out(rows, x, y, houses, clarity, t_houses, partition, task_cols, starts, second_stage):
+    """Held-out step and task probabilities of one house partition (all models fitted on the
+    other folds' houses, `fit_stages`; a test task's steps are its held-out step probabilities)."""
+    held, t_held = np.zeros(len(y)), np.zeros(len(t_houses))
+    everyone = sorted(set(houses.tolist()))
     for test_houses in partition:
         test = np.isin(houses, test_houses)
-        model = fit_logistic(x[~test], y[~test], l2=ITEM_L2)
-        fold_p = np.array([model(v) for v in x])  # the task rows sum every step
-        t_x = _task_rows(rows, fold_p)[0][:, task_cols]
+        train = [h for h in everyone if h not in set(test_houses)]
+        stages = fit_stages(rows, x, y, houses, clarity, train, task_cols, starts, second_stage)
+        fold_p = stages.steps(x, clarity)  # the task rows sum every step
+        t_full = _task_rows(rows, fold_p)[0]
         t_test = np.isin(t_houses, test_houses)
-        t_model = fit_logistic(t_x[~t_test], t_y[~t_test], l2=TASK_L2)
         held[test] = fold_p[test]
-        t_held[t_test] = [t_model(v) for v in t_x[t_test]]
+        t_held[t_test] = stages.tasks(t_full, task_cols)[t_test]
     return held, t_held
 
 
@@ -198,28 +304,37 @@ def _mean_of(dicts: list[dict[str, float | None]]) -> dict[str, float]:
     return {k: float(np.mean([d[k] or 0.0 for d in dicts])) for k in dicts[0]}
 
 
-def fit_mode(rows, columns=None, folds: int = 4, repeats: int = REPEATS, task_columns=None):
+def fit_mode(
+    rows,
+    columns=None,
+    folds: int = 4,
+    repeats: int = REPEATS,
+    task_columns=None,
+    second_stage: bool = True,
+):
     """Item model (on `columns` of the features, default all) and task model (on `task_columns` of
-    `TASK_FEATURES`, default all) on all rows; dev ECE
-    in-sample and held out by a house-level `folds`-fold cross-validation (both models fitted on
-    the other houses' rows), per setting and pooled: on the fixed partition, and averaged over
-    `repeats` partitions (the fixed one and random ones); the noise floor of a suite of
-    `SUITE_HOUSES` houses from the fixed partition's held-out probabilities."""
+    `TASK_FEATURES`, default all), each with its second stage unless `second_stage` is False
+    (`fit_stages`), on all rows; dev ECE in-sample and held out by a house-level `folds`-fold
+    cross-validation (all models fitted on the other houses' rows), per setting and pooled: on the
+    fixed partition, and averaged over `repeats` partitions (the fixed one and random ones), for
+    these models and, for comparison, for the logistics alone (`..._logistic_only`); the noise
+    floor of a suite of `SUITE_HOUSES` houses from the fixed partition's held-out probabilities."""
     grounded = [r for r in rows if r[0] is not None]
     cols = list(range(len(grounded[0][0]))) if columns is None else list(columns)
-    x = np.stack([r[0] for r in grounded])[:, cols]
+    full = np.stack([r[0] for r in grounded])
+    x = full[:, cols]
+    clarity = full[:, CLARITY]
     y = np.array([r[1] for r in grounded], dtype=float)
     houses = np.array([r[3] for r in grounded])
     settings = np.array([r[4] for r in grounded])
     raw = 1 / (1 + np.exp(-x[:, 0])) if cols[0] == 0 else np.full(len(y), np.nan)
-    item = fit_logistic(x, y, l2=ITEM_L2)
-    p = np.array([item(v) for v in x])
-    task_cols = list(range(len(TASK_FEATURES))) if task_columns is None else list(task_columns)
-    t_full, t_y, t_houses, t_settings = _task_rows(rows, p)
-    t_x = t_full[:, task_cols]
-    task = fit_logistic(t_x, t_y, l2=TASK_L2)
-    t_p = np.array([task(v) for v in t_x])
     names = sorted(set(houses.tolist()))
+    starts = clarity_starts(clarity, settings)
+    task_cols = list(range(len(TASK_FEATURES))) if task_columns is None else list(task_columns)
+    stages = fit_stages(rows, x, y, houses, clarity, names, task_cols, starts, second_stage)
+    p = stages.steps(x, clarity)
+    t_full, t_y, t_houses, t_settings = _task_rows(rows, p)
+    t_p = stages.tasks(t_full, task_cols)
     folds = min(folds, len(names))
     info: dict[str, object] = {
         "steps": len(grounded),
@@ -229,36 +344,56 @@ def fit_mode(rows, columns=None, folds: int = 4, repeats: int = REPEATS, task_co
         "tasks": len(t_y),
         "task_features": [TASK_FEATURES[c] for c in task_cols],
         "task_l2": TASK_L2,
+        "second_stage": (
+            {"clarity_from": list(starts), "folds": SECOND_STAGE_FOLDS} if second_stage else None
+        ),
         "ece_tasks_product": expected_calibration_error(np.exp(t_full[:, 0]), t_y),
         "ece_tasks": _ece_by_setting(t_p, t_y, t_settings),
     }
     if folds >= 2:
-        runs = [
-            _held_out(rows, x, y, houses, t_houses, t_y, part, task_cols)
-            for part in _partitions(names, folds, max(repeats, 1))
-        ]
-        held, t_held = runs[0]
-        info[f"ece_steps_{folds}fold_held_out"] = _ece_by_setting(held, y, settings)
-        info[f"ece_tasks_{folds}fold_held_out"] = _ece_by_setting(t_held, t_y, t_settings)
-        info[f"log_loss_steps_{folds}fold_held_out"] = _log_loss_by_setting(held, y, settings)
-        info[f"log_loss_tasks_{folds}fold_held_out"] = _log_loss_by_setting(t_held, t_y, t_settings)
-        if len(runs) > 1:
-            tag = f"{folds}fold_held_out_mean_of_{len(runs)}"
-            info[f"ece_steps_{tag}"] = _mean_of([_ece_by_setting(h, y, settings) for h, _ in runs])
-            info[f"ece_tasks_{tag}"] = _mean_of(
-                [_ece_by_setting(t, t_y, t_settings) for _, t in runs]
+        variants = [("", second_stage)] + ([("_logistic_only", False)] if second_stage else [])
+        for suffix, stage in variants:
+            runs = [
+                _held_out(rows, x, y, houses, clarity, t_houses, part, task_cols, starts, stage)
+                for part in _partitions(names, folds, max(repeats, 1))
+            ]
+            held, t_held = runs[0]
+            info[f"ece_steps_{folds}fold_held_out{suffix}"] = _ece_by_setting(held, y, settings)
+            info[f"ece_tasks_{folds}fold_held_out{suffix}"] = _ece_by_setting(
+                t_held, t_y, t_settings
             )
-            info[f"log_loss_steps_{tag}"] = _mean_of(
-                [_log_loss_by_setting(h, y, settings) for h, _ in runs]
+            info[f"log_loss_steps_{folds}fold_held_out{suffix}"] = _log_loss_by_setting(
+                held, y, settings
             )
-            info[f"log_loss_tasks_{tag}"] = _mean_of(
-                [_log_loss_by_setting(t, t_y, t_settings) for _, t in runs]
+            info[f"log_loss_tasks_{folds}fold_held_out{suffix}"] = _log_loss_by_setting(
+                t_held, t_y, t_settings
             )
-        info[f"ece_noise_floor_{SUITE_HOUSES}_houses"] = {
-            "steps": noise_floor(held, y, houses, settings, SUITE_HOUSES),
-            "tasks": noise_floor(t_held, t_y, t_houses, t_settings, SUITE_HOUSES),
-        }
-    return ModePair(item=item, task=task, task_columns=tuple(task_cols)), info
+            if len(runs) > 1:
+                tag = f"{folds}fold_held_out_mean_of_{len(runs)}{suffix}"
+                info[f"ece_steps_{tag}"] = _mean_of(
+                    [_ece_by_setting(h, y, settings) for h, _ in runs]
+                )
+                info[f"ece_tasks_{tag}"] = _mean_of(
+                    [_ece_by_setting(t, t_y, t_settings) for _, t in runs]
+                )
+                info[f"log_loss_steps_{tag}"] = _mean_of(
+                    [_log_loss_by_setting(h, y, settings) for h, _ in runs]
+                )
+                info[f"log_loss_tasks_{tag}"] = _mean_of(
+                    [_log_loss_by_setting(t, t_y, t_settings) for _, t in runs]
+                )
+            info[f"ece_noise_floor_{SUITE_HOUSES}_houses{suffix}"] = {
+                "steps": noise_floor(held, y, houses, settings, SUITE_HOUSES),
+                "tasks": noise_floor(t_held, t_y, t_houses, t_settings, SUITE_HOUSES),
+            }
+    pair = ModePair(
+        item=stages.item,
+        task=stages.task,
+        task_columns=tuple(task_cols),
+        item_map=stages.item_map,
+        task_map=stages.task_map,
+    )
+    return pair, info
 
 
 def _log_loss_by_setting(p: np.ndarray, y: np.ndarray, settings: np.ndarray) -> dict[str, float]:
@@ -427,6 +562,11 @@ def main(argv: list[str] | None = None) -> int:
         help="comma-separated inputs of the task model (default all: the summed log step "
         "probability, the scene's clarity and their product; 'legacy' for the summed log alone)",
     )
+    parser.add_argument(
+        "--no-second-stage",
+        action="store_true",
+        help="fit the item and task logistics alone, without their isotonic second stages",
+    )
     args = parser.parse_args(argv)
     if args.seed == 0:
         parser.error("seed 0 is the reported suite: fit on the dev suite")
@@ -463,6 +603,7 @@ def main(argv: list[str] | None = None) -> int:
             rows,
             [FEATURES.index(n) for n in names],
             task_columns=[TASK_FEATURES.index(n) for n in task_names],
+            second_stage=not args.no_second_stage,
         )
         old = previous.model(strategy)
         if old is not None and old.kind is not None and previous.features == tuple(names):

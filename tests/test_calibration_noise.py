@@ -67,7 +67,9 @@ def _rows(houses: int = 24, tasks: int = 12, steps: int = 3, seed: int = 0):
 
 @pytest.fixture(scope="module")
 def fitted():
-    return calibrate.fit_mode(_rows(), repeats=3)
+    # The logistics alone: in this world they are the true model (the second stages are tested in
+    # test_calibration_second_stage.py, on a world no logistic can follow).
+    return calibrate.fit_mode(_rows(), repeats=3, second_stage=False)
 
 
 def test_fit_mode_recovers_independent_steps(fitted):

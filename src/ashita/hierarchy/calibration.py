@@ -6,7 +6,10 @@ steps, with the scene's clarity in files that name it (`TASK_FEATURES`), to P(al
 right); the optional kind model maps the same features to P(the item's grounding
 lies on an object of the item's kind), whichever instance (`Grounding.kind_confidence`). The shipped
 parameters (`calibration.json`, one set of models per grounding mode) are fitted on the benchmark's
-dev suite by `benchmarks/calibrate.py`; `fit_logistic`,
+dev suite by `benchmarks/calibrate.py`. A file may add to the item and task logistics a monotone
+second stage per band of scene clarity (`BandedMap`: isotonic maps of the logistic's log-odds,
+`fit_isotonic`), which follows a reliability curve that no logistic can (over-confident in one
+range, under-confident in the next). `fit_logistic`,
 `expected_calibration_error`, `reliability`, `house_bootstrap_ece` (the ECE's spread and noise
 floor over suites of a given number of houses) and `ece_if_calibrated` (the noise floor at a given
 set of confidences) are the pure pieces it and the bench report use.
@@ -43,6 +46,7 @@ FEATURES = (
 )
 """Every evidence feature `Evidence.features()` computes, in its order. A calibration file names the
 ones its item and kind models read (`Calibration.features`, any distinct subset in any order)."""
+CLARITY_COLUMN = FEATURES.index("scene_clarity")
 LEGACY_FEATURES = FEATURES[:7]
 """The features of files written before the instance features (still valid files)."""
 TASK_FEATURES = ("log_product", "scene_clarity", "log_product_x_clarity")
@@ -72,6 +76,88 @@ class Logistic:
 
 
 @dataclass(frozen=True)
+class Monotone:
+    """A non-decreasing map from a first stage's log-odds to a probability: linear interpolation
+    between knots, constant beyond the first and last (the form `fit_isotonic` returns)."""
+
+    logits: tuple[float, ...]
+    probabilities: tuple[float, ...]
+
+    def __call__(self, p: float) -> float:
+        q = min(max(float(p), 1e-12), 1 - 1e-12)
+        z = float(np.log(q / (1 - q)))
+        return float(np.interp(z, self.logits, self.probabilities))
+
+    def to_json(self) -> dict[str, Any]:
+        return {"logits": list(self.logits), "probabilities": list(self.probabilities)}
+
+
+@dataclass(frozen=True)
+class BandedMap:
+    """A `Monotone` map per band of scene clarity: band k holds for clarity >= `starts[k]` (and
+    below the next band's start); the first band also holds below its start. A clean map (clarity
+    near 1) and a noisy one err in different ways, so each band has its own map."""
+
+    starts: tuple[float, ...]
+    maps: tuple[Monotone, ...]
+
+    def __call__(self, p: float, clarity: float) -> float:
+        k = int(np.searchsorted(np.asarray(self.starts), clarity, side="right")) - 1
+        return self.maps[max(k, 0)](p)
+
+    def to_json(self) -> list[dict[str, Any]]:
+        return [
+            {"clarity_from": s, **m.to_json()} for s, m in zip(self.starts, self.maps, strict=True)
+        ]
+
+
+def fit_isotonic(
+    logits: np.ndarray, y: np.ndarray, floor: float = 1e-3, min_count: int = 1, max_knots: int = 64
+) -> Monotone:
+    """The isotonic regression of 0/1 outcomes `y` on `logits` (pool-adjacent-violators), as a
+    `Monotone`: each pooled block gives knots at its lowest and highest logit with the block's mean
+    outcome (clipped to [floor, 1 - floor]). The smallest block is then merged with its smaller
+    neighbour (weighted means, which keeps the map monotone) while one holds fewer than
+    `min_count` outcomes or there are more than `max_knots` knots: a floor on each level's sample
+    size, against the variance of levels fitted to a handful of outcomes."""
+    z = np.asarray(logits, dtype=np.float64)
+    t = np.asarray(y, dtype=np.float64)
+    if z.size == 0:
+        raise ValueError("fit_isotonic needs at least one outcome")
+    order = np.argsort(z, kind="stable")
+    z, t = z[order], t[order]
+    # Tied logits form one point (their mean outcome): the map is a function of the logit.
+    values, start = np.unique(z, return_index=True)
+    counts = np.diff(np.append(start, z.size)).astype(np.float64)
+    sums = np.add.reduceat(t, start)
+    blocks: list[list[float]] = []  # [sum, count, lowest logit, highest logit]
+    for v, n, total in zip(values, counts, sums, strict=True):
+        blocks.append([float(total), float(n), float(v), float(v)])
+        while len(blocks) > 1 and blocks[-2][0] / blocks[-2][1] >= blocks[-1][0] / blocks[-1][1]:
+            last = blocks.pop()
+            blocks[-1] = [blocks[-1][0] + last[0], blocks[-1][1] + last[1], blocks[-1][2], last[3]]
+    while len(blocks) > 1:
+        sizes = [b[1] for b in blocks]
+        i = int(np.argmin(sizes))
+        if sizes[i] >= min_count and 2 * len(blocks) <= max_knots:
+            break
+        if i == 0 or (i < len(blocks) - 1 and sizes[i + 1] < sizes[i - 1]):
+            j = i  # merge with the right neighbour
+        else:
+            j = i - 1  # with the left one
+        a, b = blocks[j], blocks.pop(j + 1)
+        blocks[j] = [a[0] + b[0], a[1] + b[1], a[2], b[3]]
+    knots_z: list[float] = []
+    knots_p: list[float] = []
+    for total, n, lo, hi in blocks:
+        p = float(np.clip(total / n, floor, 1 - floor))
+        for v in (lo, hi) if hi > lo else (lo,):
+            knots_z.append(v)
+            knots_p.append(p)
+    return Monotone(tuple(knots_z), tuple(knots_p))
+
+
+@dataclass(frozen=True)
 class ModePair:
     """The item and task models of one grounding mode, and optionally its item-kind model."""
 
@@ -86,6 +172,10 @@ class ModePair:
     task_columns: tuple[int, ...] = (0,)
     """Positions in the full `TASK_FEATURES` vector (`task_vector`) of the task model's inputs, in
     weight order (default: the summed log alone)."""
+    item_map: BandedMap | None = None
+    """The item model's second stage (None: the logistic alone); the kind model has none."""
+    task_map: BandedMap | None = None
+    """The task model's second stage (None: the logistic alone)."""
 
     def inputs(self, features: np.ndarray) -> np.ndarray:
         """The models' inputs from a full `FEATURES` vector."""
@@ -93,17 +183,25 @@ class ModePair:
         return x if self.columns is None else x[list(self.columns)]
 
     def item_probability(self, features: np.ndarray) -> float:
-        """P(right object) from a full `FEATURES` vector."""
-        return self.item(self.inputs(features))
+        """P(right object) from a full `FEATURES` vector (the logistic, then its second stage at
+        the vector's scene clarity)."""
+        p = self.item(self.inputs(features))
+        if self.item_map is None:
+            return p
+        return self.item_map(p, float(np.asarray(features)[CLARITY_COLUMN]))
 
     def kind_probability(self, features: np.ndarray) -> float | None:
         """P(on an object of the item's kind), None without a kind model."""
         return None if self.kind is None else self.kind(self.inputs(features))
 
     def to_json(self) -> dict[str, Any]:
-        out = {"item": self.item.to_json(), "task": self.task.to_json()}
+        out: dict[str, Any] = {"item": self.item.to_json(), "task": self.task.to_json()}
         if self.kind is not None:
             out["kind"] = self.kind.to_json()
+        if self.item_map is not None:
+            out["item_map"] = self.item_map.to_json()
+        if self.task_map is not None:
+            out["task_map"] = self.task_map.to_json()
         return out
 
     def task_probability(
@@ -113,10 +211,15 @@ class ModePair:
         a task model that reads it)."""
         if not step_probabilities:
             return 0.0
-        if clarity is None and any(c != 0 for c in self.task_columns):
+        reads_clarity = any(c != 0 for c in self.task_columns) or self.task_map is not None
+        if clarity is None and reads_clarity:
             raise ValueError("this task model reads the scene's clarity: pass it")
         full = task_vector(step_probabilities, 1.0 if clarity is None else clarity)
-        return self.task(full[list(self.task_columns)])
+        p = self.task(full[list(self.task_columns)])
+        if self.task_map is None:
+            return p
+        assert clarity is not None
+        return self.task_map(p, float(clarity))
 
 
 def task_vector(step_probabilities: Sequence[float], clarity: float) -> np.ndarray:
@@ -124,6 +227,46 @@ def task_vector(step_probabilities: Sequence[float], clarity: float) -> np.ndarr
     (each floored at 1e-4; an ungrounded step counts as 0), the scene's clarity, their product."""
     log_all = float(np.sum(np.log(np.clip(np.asarray(step_probabilities, float), 1e-4, 1.0))))
     return np.array([log_all, float(clarity), log_all * float(clarity)])
+
+
+def _banded_map(obj: Any, path, key: str) -> BandedMap:
+    """A file's second stage: a non-empty list of bands, clarity starts increasing, each with knots
+    of increasing logits and non-decreasing probabilities in [0, 1] (one error line)."""
+    require(
+        isinstance(obj, list) and len(obj) > 0, path, f"{key} must be a non-empty list of bands"
+    )
+    starts, maps = [], []
+    for band in obj:
+        require(isinstance(band, dict), path, f"{key}: every band must be an object")
+        start, zs, ps = band.get("clarity_from"), band.get("logits"), band.get("probabilities")
+        good = (
+            isinstance(start, (int, float))
+            and bool(np.isfinite(start))
+            and isinstance(zs, list)
+            and isinstance(ps, list)
+            and len(zs) == len(ps) > 0
+            and all(isinstance(v, (int, float)) and np.isfinite(v) for v in zs + ps)
+        )
+        require(
+            good,
+            path,
+            f"{key}: a band needs a finite clarity_from and equal, non-empty, finite logits and probabilities",
+        )
+        z, p = np.asarray(zs, float), np.asarray(ps, float)
+        require(
+            bool(np.all(np.diff(z) >= 0) and np.all(np.diff(p) >= 0))
+            and bool(np.all((p >= 0) & (p <= 1))),
+            path,
+            f"{key}: logits and probabilities must be non-decreasing, probabilities in [0, 1]",
+        )
+        starts.append(float(start))
+        maps.append(Monotone(tuple(float(v) for v in zs), tuple(float(v) for v in ps)))
+    require(
+        all(b > a for a, b in zip(starts, starts[1:], strict=False)),
+        path,
+        f"{key}: clarity_from must increase",
+    )
+    return BandedMap(tuple(starts), tuple(maps))
 
 
 def _require_names(names, allowed: Sequence[str], key: str, path) -> None:
@@ -204,10 +347,17 @@ class Calibration:
                     f"models.{name}.{part} needs {size} finite weights and a finite bias",
                 )
                 parts[part] = Logistic(tuple(float(v) for v in w), float(b))
+            maps = {
+                key: _banded_map(pair[key], path, f"models.{name}.{key}")
+                for key in ("item_map", "task_map")
+                if pair.get(key) is not None
+            }
             models[str(name)] = ModePair(
                 item=parts["item"],
                 task=parts["task"],
                 kind=parts.get("kind"),
+                item_map=maps.get("item_map"),
+                task_map=maps.get("task_map"),
             )
         info = obj.get("info", {})
         return cls(
