@@ -149,12 +149,15 @@ ITEM_L2 = 1.0
 """L2 penalty of the item and kind models (on standardised features)."""
 TASK_L2 = 0.1
 """L2 penalty of the task model (on standardised inputs)."""
+
+
 def level_count(n: int) -> int:
     """The fewest outcomes behind one level of a second stage's isotonic map fitted to `n`
     outcomes (`fit_isotonic`'s `min_count`): the square root of n, the usual choice of histogram
     bins (on the dev rows, about 50 for a band's steps and 24 for its tasks; the held-out log-loss
     of both is within 0.002 of its best over 1, 25, 50, 75, 100 and 200)."""
     return max(1, int(round(np.sqrt(n))))
+
 
 SECOND_STAGE_FOLDS = 4
 """House folds of the cross-fitted log-odds the second stages are fitted to."""
@@ -222,11 +225,12 @@ class Stages(NamedTuple):
 
 
 def fit_stages(
-    rows, x, y, houses, clarity, train, task_cols, starts, second_stage: bool = True
+    rows, x, y, houses, clarity, train, task_cols, starts, second_stage=(True, True)
 ) -> Stages:
     """Item and task models fitted on the rows of the houses `train` (names).
 
-    The item logistic is fitted on those rows. With `second_stage`, its log-odds are cross-fitted
+    `second_stage`: (the item model has one, the task model has one). The item logistic is fitted
+    on those rows. With its second stage, its log-odds are cross-fitted
     over `SECOND_STAGE_FOLDS` folds of those houses (each fold's from a logistic fitted on the
     others) and an isotonic map per clarity band (`fit_banded`) is fitted to them. The task
     logistic is fitted on task rows whose step probabilities are those cross-fitted ones (so the
@@ -241,7 +245,8 @@ def fit_stages(
             inner = np.isin(houses, names[f::k])
             m = fit_logistic(x[tr & ~inner], y[tr & ~inner], l2=ITEM_L2)
             z[inner] = _logit(np.array([m(v) for v in x[inner]]))
-    item_map = fit_banded(z[tr], y[tr], clarity[tr], starts) if second_stage else None
+    item_stage, task_stage = second_stage
+    item_map = fit_banded(z[tr], y[tr], clarity[tr], starts) if item_stage else None
     p = 1 / (1 + np.exp(-z))
     if item_map is not None:
         p = np.array([item_map(q, c) for q, c in zip(p, clarity, strict=True)])
@@ -250,7 +255,7 @@ def fit_stages(
     t_x = t_full[:, task_cols]
     task = fit_logistic(t_x[t_tr], t_y[t_tr], l2=TASK_L2)
     task_map = None
-    if second_stage:
+    if task_stage:
         t_z = _logit(np.array([task(v) for v in t_x]))
         if k >= 2:
             for f in range(k):
@@ -304,6 +309,10 @@ def _mean_of(dicts: list[dict[str, float | None]]) -> dict[str, float]:
     return {k: float(np.mean([d[k] or 0.0 for d in dicts])) for k in dicts[0]}
 
 
+VARIANTS = {"": (True, True), "_steps_stage_only": (True, False), "_logistic_only": (False, False)}
+"""Second stages (item, task) compared by `fit_mode`, by the suffix of their held-out figures."""
+
+
 def fit_mode(
     rows,
     columns=None,
@@ -313,12 +322,17 @@ def fit_mode(
     second_stage: bool = True,
 ):
     """Item model (on `columns` of the features, default all) and task model (on `task_columns` of
-    `TASK_FEATURES`, default all), each with its second stage unless `second_stage` is False
-    (`fit_stages`), on all rows; dev ECE in-sample and held out by a house-level `folds`-fold
-    cross-validation (all models fitted on the other houses' rows), per setting and pooled: on the
-    fixed partition, and averaged over `repeats` partitions (the fixed one and random ones), for
-    these models and, for comparison, for the logistics alone (`..._logistic_only`); the noise
-    floor of a suite of `SUITE_HOUSES` houses from the fixed partition's held-out probabilities."""
+    `TASK_FEATURES`, default all) on all rows (`fit_stages`), and dev ECE in-sample and held out
+    by a house-level `folds`-fold cross-validation (all models fitted on the other houses' rows),
+    per setting and pooled: on the fixed partition, and averaged over `repeats` partitions (the
+    fixed one and random ones); the noise floor of a suite of `SUITE_HOUSES` houses from the fixed
+    partition's held-out probabilities.
+
+    With `second_stage`, the held-out figures are computed for each of `VARIANTS` (both second
+    stages, the item model's alone, none) and each model keeps its second stage only where that
+    lowers its held-out log-loss (mean over the partitions, summed over the settings): the item
+    model's against none, then the task model's given the item model's choice (no task stage
+    without an item stage). The figures of the choice carry no suffix, the others theirs."""
     grounded = [r for r in rows if r[0] is not None]
     cols = list(range(len(grounded[0][0]))) if columns is None else list(columns)
     full = np.stack([r[0] for r in grounded])
@@ -331,11 +345,25 @@ def fit_mode(
     names = sorted(set(houses.tolist()))
     starts = clarity_starts(clarity, settings)
     task_cols = list(range(len(TASK_FEATURES))) if task_columns is None else list(task_columns)
-    stages = fit_stages(rows, x, y, houses, clarity, names, task_cols, starts, second_stage)
-    p = stages.steps(x, clarity)
-    t_full, t_y, t_houses, t_settings = _task_rows(rows, p)
-    t_p = stages.tasks(t_full, task_cols)
+    _, t_y, t_houses, t_settings = _task_rows(rows, np.zeros(len(y)))  # outcomes, whatever p
     folds = min(folds, len(names))
+    variants = VARIANTS if second_stage else {"": (False, False)}
+    if folds < 2:
+        variants = {"": next(iter(variants.values()))}
+    held_out: dict[str, dict[str, object]] = {}
+    for suffix, stage in variants.items() if folds >= 2 else []:
+        runs = [
+            _held_out(rows, x, y, houses, clarity, t_houses, part, task_cols, starts, stage)
+            for part in _partitions(names, folds, max(repeats, 1))
+        ]
+        held_out[suffix] = _held_out_info(
+            runs, folds, y, houses, settings, t_houses, t_settings, t_y
+        )
+    chosen = variants[""] if second_stage is False or folds < 2 else _choose(held_out, folds)
+    stages = fit_stages(rows, x, y, houses, clarity, names, task_cols, starts, chosen)
+    p = stages.steps(x, clarity)
+    t_full = _task_rows(rows, p)[0]
+    t_p = stages.tasks(t_full, task_cols)
     info: dict[str, object] = {
         "steps": len(grounded),
         "step_accuracy": float(y.mean()),
@@ -344,48 +372,19 @@ def fit_mode(
         "tasks": len(t_y),
         "task_features": [TASK_FEATURES[c] for c in task_cols],
         "task_l2": TASK_L2,
-        "second_stage": (
-            {"clarity_from": list(starts), "folds": SECOND_STAGE_FOLDS} if second_stage else None
-        ),
+        "second_stage": {
+            "steps": chosen[0],
+            "tasks": chosen[1],
+            "clarity_from": list(starts),
+            "folds": SECOND_STAGE_FOLDS,
+        },
         "ece_tasks_product": expected_calibration_error(np.exp(t_full[:, 0]), t_y),
         "ece_tasks": _ece_by_setting(t_p, t_y, t_settings),
     }
-    if folds >= 2:
-        variants = [("", second_stage)] + ([("_logistic_only", False)] if second_stage else [])
-        for suffix, stage in variants:
-            runs = [
-                _held_out(rows, x, y, houses, clarity, t_houses, part, task_cols, starts, stage)
-                for part in _partitions(names, folds, max(repeats, 1))
-            ]
-            held, t_held = runs[0]
-            info[f"ece_steps_{folds}fold_held_out{suffix}"] = _ece_by_setting(held, y, settings)
-            info[f"ece_tasks_{folds}fold_held_out{suffix}"] = _ece_by_setting(
-                t_held, t_y, t_settings
-            )
-            info[f"log_loss_steps_{folds}fold_held_out{suffix}"] = _log_loss_by_setting(
-                held, y, settings
-            )
-            info[f"log_loss_tasks_{folds}fold_held_out{suffix}"] = _log_loss_by_setting(
-                t_held, t_y, t_settings
-            )
-            if len(runs) > 1:
-                tag = f"{folds}fold_held_out_mean_of_{len(runs)}{suffix}"
-                info[f"ece_steps_{tag}"] = _mean_of(
-                    [_ece_by_setting(h, y, settings) for h, _ in runs]
-                )
-                info[f"ece_tasks_{tag}"] = _mean_of(
-                    [_ece_by_setting(t, t_y, t_settings) for _, t in runs]
-                )
-                info[f"log_loss_steps_{tag}"] = _mean_of(
-                    [_log_loss_by_setting(h, y, settings) for h, _ in runs]
-                )
-                info[f"log_loss_tasks_{tag}"] = _mean_of(
-                    [_log_loss_by_setting(t, t_y, t_settings) for _, t in runs]
-                )
-            info[f"ece_noise_floor_{SUITE_HOUSES}_houses{suffix}"] = {
-                "steps": noise_floor(held, y, houses, settings, SUITE_HOUSES),
-                "tasks": noise_floor(t_held, t_y, t_houses, t_settings, SUITE_HOUSES),
-            }
+    picked = next((k for k, v in variants.items() if v == chosen), "")
+    for suffix, figures in held_out.items():
+        out = "" if suffix == picked else (suffix or "_both_stages")
+        info.update({k + out: v for k, v in figures.items()})
     pair = ModePair(
         item=stages.item,
         task=stages.task,
@@ -394,6 +393,55 @@ def fit_mode(
         task_map=stages.task_map,
     )
     return pair, info
+
+
+def _held_out_info(runs, folds, y, houses, settings, t_houses, t_settings, t_y):
+    """The held-out figures of one variant's runs (one per partition; the first is the fixed)."""
+    held, t_held = runs[0]
+    info: dict[str, object] = {
+        f"ece_steps_{folds}fold_held_out": _ece_by_setting(held, y, settings),
+        f"ece_tasks_{folds}fold_held_out": _ece_by_setting(t_held, t_y, t_settings),
+        f"log_loss_steps_{folds}fold_held_out": _log_loss_by_setting(held, y, settings),
+        f"log_loss_tasks_{folds}fold_held_out": _log_loss_by_setting(t_held, t_y, t_settings),
+    }
+    if len(runs) > 1:
+        tag = f"{folds}fold_held_out_mean_of_{len(runs)}"
+        info[f"ece_steps_{tag}"] = _mean_of([_ece_by_setting(h, y, settings) for h, _ in runs])
+        info[f"ece_tasks_{tag}"] = _mean_of([_ece_by_setting(t, t_y, t_settings) for _, t in runs])
+        info[f"log_loss_steps_{tag}"] = _mean_of(
+            [_log_loss_by_setting(h, y, settings) for h, _ in runs]
+        )
+        info[f"log_loss_tasks_{tag}"] = _mean_of(
+            [_log_loss_by_setting(t, t_y, t_settings) for _, t in runs]
+        )
+    info[f"held_out_log_loss_{len(runs)}"] = {
+        level: float(
+            np.mean(
+                [
+                    sum(v for k, v in _log_loss_by_setting(r[i], yy, ss).items() if k != "pooled")
+                    for r in runs
+                ]
+            )
+        )
+        for level, i, yy, ss in (("steps", 0, y, settings), ("tasks", 1, t_y, t_settings))
+    }
+    info[f"ece_noise_floor_{SUITE_HOUSES}_houses"] = {
+        "steps": noise_floor(held, y, houses, settings, SUITE_HOUSES),
+        "tasks": noise_floor(t_held, t_y, t_houses, t_settings, SUITE_HOUSES),
+    }
+    return info
+
+
+def _choose(held_out: dict[str, dict[str, object]], folds: int) -> tuple[bool, bool]:
+    """(item stage, task stage) by held-out log-loss (`fit_mode`)."""
+
+    def loss(suffix: str, level: str) -> float:
+        key = next(k for k in held_out[suffix] if k.startswith("held_out_log_loss_"))
+        return float(held_out[suffix][key][level])  # type: ignore[index]
+
+    if loss("", "steps") >= loss("_logistic_only", "steps"):
+        return (False, False)
+    return (True, loss("", "tasks") < loss("_steps_stage_only", "tasks"))
 
 
 def _log_loss_by_setting(p: np.ndarray, y: np.ndarray, settings: np.ndarray) -> dict[str, float]:

@@ -201,9 +201,15 @@ def kinked():
 
 def test_the_second_stage_follows_what_the_logistic_cannot(kinked):
     pair, info = kinked
-    assert pair.item_map is not None and pair.task_map is not None
+    # The item model keeps its second stage (it lowers the held-out log-loss); the task model keeps
+    # one exactly when that lowers its own.
+    assert pair.item_map is not None and info["second_stage"]["steps"] is True
     assert info["second_stage"]["clarity_from"] == pytest.approx([0.0, 0.92])
+    other = "_steps_stage_only" if pair.task_map is not None else "_both_stages"
+    assert (pair.task_map is not None) == info["second_stage"]["tasks"]
+    assert info["held_out_log_loss_1"]["tasks"] < info["held_out_log_loss_1" + other]["tasks"]
     held, alone = info["ece_steps_4fold_held_out"], info["ece_steps_4fold_held_out_logistic_only"]
+    assert info["held_out_log_loss_1"]["steps"] < info["held_out_log_loss_1_logistic_only"]["steps"]
     loss = info["log_loss_steps_4fold_held_out"]
     loss_alone = info["log_loss_steps_4fold_held_out_logistic_only"]
     for setting in ("gt", "realistic"):
