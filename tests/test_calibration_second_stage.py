@@ -55,7 +55,9 @@ def test_isotonic_is_the_least_squares_monotone_fit():
     y = (rng.random(40) < 1 / (1 + np.exp(-2 * z))).astype(float)
     m = fit_isotonic(z, y, floor=0.0)
     got = np.array([m(1 / (1 + np.exp(-v))) for v in z])
-    assert got == pytest.approx(_brute_isotonic(z, y), abs=1e-9)
+    assert got == pytest.approx(
+        _brute_isotonic(z, y), abs=1e-5
+    )  # (levels 0 and 1 are held at 1e-6 off)
     assert all(b >= a for a, b in zip(m.probabilities, m.probabilities[1:], strict=False))
 
 
@@ -91,7 +93,13 @@ def test_a_banded_map_picks_its_band_by_clarity():
     assert bands(p, 0.84) == pytest.approx(0.3)
     assert bands(p, 1.0) == pytest.approx(0.75)
     assert bands(p, -0.5) == pytest.approx(0.3)  # below the first start: the first band
-    assert bands(0.999, 1.0) == pytest.approx(0.9)  # beyond the last knot: constant
+    # Beyond the last knot: the first stage's log-odds shifted to meet the last level (continuous,
+    # increasing); likewise below the first.
+    shift = np.log(0.9 / 0.1) - 1.0
+    assert bands(0.95, 1.0) == pytest.approx(1 / (1 + np.exp(-(np.log(19) + shift))))
+    assert bands(1 / (1 + np.exp(-1.0)), 1.0) == pytest.approx(0.9)
+    assert bands(0.999, 1.0) > bands(0.95, 1.0) > 0.9
+    assert bands(0.01, 0.84) < 0.2
 
 
 def _pair_with_maps() -> ModePair:

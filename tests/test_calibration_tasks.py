@@ -100,6 +100,11 @@ def test_the_shipped_task_models_read_the_scene():
     for mode in ("context", "paper"):
         pair = shipped.model(mode)
         assert len(pair.task.weights) == len(TASK_FEATURES)
-        # More likely right when the steps are: increasing in every step's probability.
-        assert pair.task_probability([0.9, 0.9], 1.0) > pair.task_probability([0.9, 0.5], 1.0)
-        assert pair.task_probability([0.9, 0.9], 0.84) > pair.task_probability([0.9, 0.5], 0.84)
+        # More likely right when the steps are: non-decreasing in every step's probability (a
+        # second stage's isotonic levels are flat between knots), and far apart, increasing.
+        for clarity in (1.0, 0.84):
+            high, mid = (
+                pair.task_probability([0.9, 0.9], clarity),
+                pair.task_probability([0.9, 0.5], clarity),
+            )
+            assert high >= mid > pair.task_probability([0.9, 0.02], clarity)

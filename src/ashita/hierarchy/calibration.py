@@ -78,7 +78,10 @@ class Logistic:
 @dataclass(frozen=True)
 class Monotone:
     """A non-decreasing map from a first stage's log-odds to a probability: linear interpolation
-    between knots, constant beyond the first and last (the form `fit_isotonic` returns)."""
+    between knots (the form `fit_isotonic` returns). Beyond the first and last knot, where the fit
+    saw no data, the first stage's own log-odds shifted to meet the end knot's level: the map stays
+    continuous and increasing there instead of flat (dev: a noisy map's task with two steps at 0.9,
+    beyond its band's last knot, gets 0.31 instead of the last level's 0.10)."""
 
     logits: tuple[float, ...]
     probabilities: tuple[float, ...]
@@ -86,6 +89,10 @@ class Monotone:
     def __call__(self, p: float) -> float:
         q = min(max(float(p), 1e-12), 1 - 1e-12)
         z = float(np.log(q / (1 - q)))
+        if z < self.logits[0] or z > self.logits[-1]:
+            end = 0 if z < self.logits[0] else -1
+            level = min(max(self.probabilities[end], 1e-6), 1 - 1e-6)
+            return float(_sigmoid(z - self.logits[end] + np.log(level / (1 - level))))
         return float(np.interp(z, self.logits, self.probabilities))
 
     def to_json(self) -> dict[str, Any]:
@@ -135,7 +142,8 @@ def fit_isotonic(
         blocks.append([float(total), float(n), float(v), float(v)])
         while len(blocks) > 1 and blocks[-2][0] / blocks[-2][1] >= blocks[-1][0] / blocks[-1][1]:
             last = blocks.pop()
-            blocks[-1] = [blocks[-1][0] + last[0], blocks[-1][1] + last[1], blocks[-1][2], last[3]]
+            a = blocks[-1]
+            blocks[-1] = [a[0] + last[0], a[1] + last[1], a[2], last[3]]
     while len(blocks) > 1:
         sizes = [b[1] for b in blocks]
         i = int(np.argmin(sizes))

@@ -966,7 +966,9 @@ def context_nodes(index: EntityIndex, bu: BottomUp, choice: ContextChoice) -> No
                     children=tuple(children),
                     primitives=tuple(sorted(p for c in children for p in nodes[c].primitives)),
                     fixed_confidence=float(
-                        np.mean(np.array([nodes[c].fixed_confidence for c in children], dtype=float))
+                        np.mean(
+                            np.array([nodes[c].fixed_confidence for c in children], dtype=float)
+                        )
                     ),
                 )
             )
