@@ -224,6 +224,22 @@ class Stages(NamedTuple):
         return np.array([self.task_map(q, c) for q, c in zip(p, t_full[:, 1], strict=True)])
 
 
+def _cross_fitted(model: Logistic, x, y, houses, names: list[str], l2: float) -> np.ndarray:
+    """Log-odds of every row: those of the houses `names` cross-fitted over `SECOND_STAGE_FOLDS`
+    folds of them (each fold's from a logistic fitted on the other folds' rows), the others'
+    (and all, with fewer than two houses) from `model`, fitted on all of them."""
+    z = _logit(np.array([model(v) for v in x]))
+    k = min(SECOND_STAGE_FOLDS, len(names))
+    if k < 2:
+        return z
+    train = np.isin(houses, names)
+    for f in range(k):
+        inner = np.isin(houses, names[f::k])
+        fold = fit_logistic(x[train & ~inner], y[train & ~inner], l2=l2)
+        z[inner] = _logit(np.array([fold(v) for v in x[inner]]))
+    return z
+
+
 def fit_stages(
     rows, x, y, houses, clarity, train, task_cols, starts, second_stage=(True, True)
 ) -> Stages:
@@ -238,13 +254,7 @@ def fit_stages(
     names = sorted(set(train))
     tr = np.isin(houses, names)
     item = fit_logistic(x[tr], y[tr], l2=ITEM_L2)
-    k = min(SECOND_STAGE_FOLDS, len(names))
-    z = _logit(np.array([item(v) for v in x]))
-    if k >= 2:
-        for f in range(k):
-            inner = np.isin(houses, names[f::k])
-            m = fit_logistic(x[tr & ~inner], y[tr & ~inner], l2=ITEM_L2)
-            z[inner] = _logit(np.array([m(v) for v in x[inner]]))
+    z = _cross_fitted(item, x, y, houses, names, ITEM_L2)
     item_stage, task_stage = second_stage
     item_map = fit_banded(z[tr], y[tr], clarity[tr], starts) if item_stage else None
     p = 1 / (1 + np.exp(-z))
@@ -256,12 +266,7 @@ def fit_stages(
     task = fit_logistic(t_x[t_tr], t_y[t_tr], l2=TASK_L2)
     task_map = None
     if task_stage:
-        t_z = _logit(np.array([task(v) for v in t_x]))
-        if k >= 2:
-            for f in range(k):
-                inner = np.isin(t_houses, names[f::k])
-                m = fit_logistic(t_x[t_tr & ~inner], t_y[t_tr & ~inner], l2=TASK_L2)
-                t_z[inner] = _logit(np.array([m(v) for v in t_x[inner]]))
+        t_z = _cross_fitted(task, t_x, t_y, t_houses, names, TASK_L2)
         task_map = fit_banded(t_z[t_tr], t_y[t_tr], t_full[t_tr, 1], starts)
     return Stages(item, task, item_map, task_map)
 

@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ashita.hierarchy.calibration import FEATURES, expected_calibration_error, house_bootstrap_ece
+from ashita.hierarchy.calibration import expected_calibration_error, house_bootstrap_ece
+from calibration_rows import synthetic_rows
 
 _SPEC = importlib.util.spec_from_file_location(
     "calibrate", Path(__file__).parents[1] / "benchmarks" / "calibrate.py"
@@ -49,20 +50,16 @@ def test_noise_floor_of_a_calibrated_predictor_shrinks_with_the_suite():
 
 
 def _rows(houses: int = 24, tasks: int = 12, steps: int = 3, seed: int = 0):
-    """Rows of `calibrate.collect`'s shape: steps whose logit_raw is their true log-odds, the
-    other features noise, independent steps (a task is right when all its steps are)."""
-    rng = np.random.default_rng(seed)
-    rows = []
-    for h in range(houses):
-        for setting, clarity in (("gt", 1.0), ("realistic", 0.84)):
-            for t in range(tasks):
-                for _ in range(steps):
-                    x = rng.normal(0.0, 0.3, len(FEATURES))
-                    x[0] = rng.normal(0.5 if setting == "gt" else -0.5, 1.5)
-                    x[FEATURES.index("scene_clarity")] = clarity
-                    right = bool(rng.random() < 1 / (1 + np.exp(-x[0])))
-                    rows.append((x, right, f"house{h}-{setting}/t{t}", f"house{h}", setting))
-    return rows
+    """Steps whose logit_raw is their true log-odds, the other features noise, independent steps
+    (a task is right when all its steps are)."""
+    return synthetic_rows(
+        houses,
+        seed,
+        lambda rng, setting: rng.normal(0.5 if setting == "gt" else -0.5, 1.5),
+        lambda z, clarity: 1 / (1 + np.exp(-z)),
+        tasks,
+        steps,
+    )
 
 
 @pytest.fixture(scope="module")

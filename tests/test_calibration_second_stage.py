@@ -26,6 +26,7 @@ from ashita.hierarchy.calibration import (
     load_calibration,
     save_calibration,
 )
+from calibration_rows import synthetic_rows
 
 _SPEC = importlib.util.spec_from_file_location(
     "calibrate", Path(__file__).parents[1] / "benchmarks" / "calibrate.py"
@@ -187,19 +188,10 @@ def _true_probability(x0: float, clarity: float) -> float:
     return base if clarity == 1.0 else 0.8 * base
 
 
-def _kinked_rows(houses: int, seed: int, tasks: int = 12, steps: int = 3):
-    rng = np.random.default_rng(seed)
-    rows = []
-    for h in range(houses):
-        for setting, clarity in (("gt", 1.0), ("realistic", 0.84)):
-            for t in range(tasks):
-                for _ in range(steps):
-                    x = rng.normal(0.0, 0.3, len(FEATURES))
-                    x[0] = rng.normal(0.0, 1.0)
-                    x[CLARITY] = clarity
-                    right = bool(rng.random() < _true_probability(x[0], clarity))
-                    rows.append((x, right, f"house{h}-{setting}/t{t}", f"house{h}", setting))
-    return rows
+def _kinked_rows(houses: int, seed: int):
+    return synthetic_rows(
+        houses, seed, lambda rng, setting: rng.normal(0.0, 1.0), _true_probability
+    )
 
 
 @pytest.fixture(scope="module")
