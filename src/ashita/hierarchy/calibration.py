@@ -258,7 +258,8 @@ def _banded_map(obj: Any, path, key: str) -> BandedMap:
         require(
             good,
             path,
-            f"{key}: a band needs a finite clarity_from and equal, non-empty, finite logits and probabilities",
+            f"{key}: a band needs a finite clarity_from and equal, non-empty, finite logits "
+            "and probabilities",
         )
         z, p = np.asarray(zs, float), np.asarray(ps, float)
         require(
