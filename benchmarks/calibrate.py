@@ -352,11 +352,16 @@ def fit_mode(
     task_cols = list(range(len(TASK_FEATURES))) if task_columns is None else list(task_columns)
     _, t_y, t_houses, t_settings = _task_rows(rows, np.zeros(len(y)))  # outcomes, whatever p
     folds = min(folds, len(names))
-    variants = VARIANTS if second_stage else {"": (False, False)}
-    if folds < 2:
-        variants = {"": next(iter(variants.values()))}
+    if not second_stage:
+        variants = {"": (False, False)}
+    elif folds < 2:
+        variants = {"": VARIANTS[""]}  # no held-out houses to choose on
+    else:
+        variants = VARIANTS
     held_out: dict[str, dict[str, object]] = {}
-    for suffix, stage in variants.items() if folds >= 2 else []:
+    for suffix, stage in variants.items():
+        if folds < 2:
+            break
         runs = [
             _held_out(rows, x, y, houses, clarity, t_houses, part, task_cols, starts, stage)
             for part in _partitions(names, folds, max(repeats, 1))
@@ -364,7 +369,7 @@ def fit_mode(
         held_out[suffix] = _held_out_info(
             runs, folds, y, houses, settings, t_houses, t_settings, t_y
         )
-    chosen = variants[""] if second_stage is False or folds < 2 else _choose(held_out, folds)
+    chosen = _choose(held_out) if len(variants) > 1 else variants[""]
     stages = fit_stages(rows, x, y, houses, clarity, names, task_cols, starts, chosen)
     p = stages.steps(x, clarity)
     t_full = _task_rows(rows, p)[0]
@@ -437,7 +442,7 @@ def _held_out_info(runs, folds, y, houses, settings, t_houses, t_settings, t_y):
     return info
 
 
-def _choose(held_out: dict[str, dict[str, object]], folds: int) -> tuple[bool, bool]:
+def _choose(held_out: dict[str, dict[str, object]]) -> tuple[bool, bool]:
     """(item stage, task stage) by held-out log-loss (`fit_mode`)."""
 
     def loss(suffix: str, level: str) -> float:

@@ -19,6 +19,7 @@ from ashita.data import PrimitiveSet
 from ashita.hierarchy.bottom_up import BottomUp
 from ashita.hierarchy.entities import EntityIndex
 from ashita.hierarchy.references import Reference
+from ashita.hierarchy.relational import room_penalty
 from ashita.hierarchy.top_down import Node, NodeTable
 from ashita.text.vocab import normalise_name as name_key
 
@@ -507,9 +508,9 @@ def choose_instances(
             u - np.minimum(np.sum((pos - centre) ** 2, axis=1) / scale, config.cap)
             for u, pos in zip(unary, positions, strict=True)
         ]
-        if rooms is not None and room >= 0:
+        if rooms is not None:
             scores = [
-                score - config.room_coherence * ((r >= 0) & (r != room))
+                score - room_penalty(r, room, config.room_coherence)
                 for score, r in zip(scores, rooms, strict=True)
             ]
         picks = [int(np.argmax(score)) for score in scores]
@@ -584,8 +585,7 @@ def _scan_centres(
             score = u[None, :] - np.minimum(squared / scale, config.cap)
             if rooms is not None and centre_rooms is not None:
                 here = centre_rooms[start : start + _CENTRE_BLOCK][:, None]
-                other = (rooms[i][None, :] >= 0) & (rooms[i][None, :] != here) & (here >= 0)
-                score = score - config.room_coherence * other
+                score = score - room_penalty(rooms[i][None, :], here, config.room_coherence)
             scores.append(score)
             picks[i] = np.argmax(scores[i], axis=1)
         for group in twins:
@@ -629,8 +629,8 @@ def choice_posteriors(
     out = []
     for i, (u, pos, k) in enumerate(zip(unary, positions, picks, strict=True)):
         score = u - np.minimum(np.sum((pos - centre) ** 2, axis=1) / scale, config.cap)
-        if rooms is not None and room >= 0:
-            score = score - config.room_coherence * ((rooms[i] >= 0) & (rooms[i] != room))
+        if rooms is not None:
+            score = score - room_penalty(rooms[i], room, config.room_coherence)
         score = np.exp(score - score.max())
         out.append(float(score[k] / score.sum()))
     return out
@@ -756,16 +756,16 @@ def ground_in_context(
             logits = sims / config.temperature
             log_p = logits - logits.max() - np.log(np.sum(np.exp(logits - logits.max())))
             pos = np.stack([inst.position for inst in found])
-            room_penalty = np.zeros(len(found))
+            anchor_penalty = np.zeros(len(found))
             room, weight = rooms_of_items.get(int(j), (None, 0.0))
             marks = anchors.get(room) if room is not None else None
             if marks is not None and marks.shape[0]:
                 if room not in trees:
                     trees[room] = _anchor_tree(marks)
                 nearest = trees[room].query(pos)[0]
-                room_penalty = weight * np.minimum(nearest**2 / scale, config.cap)
+                anchor_penalty = weight * np.minimum(nearest**2 / scale, config.cap)
             options.append((j, found, log_p))
-            unary.append(log_p - room_penalty)
+            unary.append(log_p - anchor_penalty)
             positions.append(pos)
             groups.append(sorted(set(names)).index(names[j]))
         if not options:

@@ -32,6 +32,13 @@ from ashita.hierarchy.references import Reference
 from ashita.hierarchy.wordbank import match_key
 
 
+def room_penalty(rooms: np.ndarray, room: int | np.ndarray, weight: float) -> np.ndarray:
+    """`weight` nats for each instance in a known room other than the centre's `room` (an instance
+    in no known room, -1, pays nothing; nor does any when `room` is -1). `room` may be an array of
+    centres' rooms that broadcasts against `rooms`."""
+    return weight * ((rooms >= 0) & (rooms != room) & (np.asarray(room) >= 0))
+
+
 @dataclass
 class ItemSlot:
     """One item of a task in the joint choice."""
@@ -148,8 +155,8 @@ def choose_with_relations(
             s = slots[i]
             d2 = np.sum((s.positions - centre) ** 2, axis=1)
             score = s.unary - np.minimum(d2 / scale, cap)
-            if room_coherence > 0 and room >= 0 and s.rooms is not None:
-                score = score - room_coherence * ((s.rooms >= 0) & (s.rooms != room))
+            if room_coherence > 0 and s.rooms is not None:
+                score = score - room_penalty(s.rooms, room, room_coherence)
             if s.relation_term is not None:
                 score = score + weight * s.relation_term
             ref = s.reference
